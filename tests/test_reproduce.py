@@ -12,7 +12,7 @@ from hybridlane.experiments.plots import FIGURE_FILES
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
     code = main(["reproduce", "--out", str(out), "--scenarios", "1", "3", "--episodes", "2",
-                 "--eval-episodes", "2", "--no-progress"])
+                 "--eval-episodes", "2", "--jobs", "2", "--no-progress"])
     assert code == 0
     return out
 
@@ -37,6 +37,20 @@ def test_table_has_a_row_per_scenario_and_controller(tiny_run):
     assert all(r["comfort_paper"] for r in rows if r["controller"] == "mobil-idm")
 
 
+def _returns(run_dir):
+    with open(run_dir / "scalars.csv") as fh:
+        return [(r["episode"], r["return"], r["critic_loss"]) for r in csv.DictReader(fh)]
+
+
+def test_parallel_training_equals_one_run_at_a_time(tiny_run, tmp_path):
+    # the module's run trained its four runs two at a time, each in its own process
+    out = tmp_path / "serial"
+    assert main(["reproduce", "--out", str(out), "--scenarios", "3", "--presets", "default", "--episodes", "2",
+                 "--eval-episodes", "1", "--jobs", "1", "--no-progress"]) == 0
+    (serial,) = (out / "runs").glob("s3-*-default-seed0")
+    assert _returns(serial) == _returns(tiny_run / "runs" / serial.name)
+
+
 def test_rerun_reuses_finished_runs(tiny_run, capsys):
     scalars = sorted((tiny_run / "runs").glob("*/scalars.csv"))
     before = [p.stat().st_mtime_ns for p in scalars]
@@ -50,6 +64,7 @@ def test_rerun_reuses_finished_runs(tiny_run, capsys):
     [
         (["--scenarios", "7"], "unknown scenario 7"),
         (["--seeds", "0"], "--seeds must be at least 1"),
+        (["--jobs", "0"], "--jobs must be at least 1"),
         (["--presets", "fast"], "unknown preset 'fast'"),
         (["--set", "reward.delta_9=1"], "unknown config key 'reward.delta_9'"),
     ],

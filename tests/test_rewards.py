@@ -122,8 +122,13 @@ def test_r5_speed_form_is_proportional():
 
 
 def test_weights_of_eq_19():
-    assert rewards.weight_vector(CFG) == pytest.approx([20, 20, 0.5, 3, 1, 0])  # comfort: ours, off
+    assert rewards.weight_vector(CFG) == pytest.approx([20, 20, 0.5, 3, 1, 0, 0])  # comfort, efficiency: ours, off
 
 
 def test_comfort_term_is_minus_the_squared_acceleration():
     assert rewards.comfort(np.array([0.3, 0.0]), np.array([-2.0, 0.0])) == pytest.approx([-4.09, 0.0])
+
+
+def test_efficiency_term_is_the_fraction_of_free_flow_speed():
+    # v_f = 15 m/s: 5 m/s -> 1/3, at v_f -> 1, capped above v_f, standstill -> 0
+    assert rewards.efficiency(np.array([5.0, 15.0, 17.0, 0.0]), CFG) == pytest.approx([1 / 3, 1.0, 1.0, 0.0])

@@ -53,6 +53,11 @@ class RewardWeights:
         0.0, "s^4/m^2", "ours (the paper has no such term)", lo=0.0,
         doc="weight of -(a_x^2 + a_y^2), the per-step quantity of Eq. 29's comfort metric; 0 is the paper",
     )
+    efficiency: float = param(
+        0.0, "", "ours (the paper has no such term)", lo=0.0,
+        doc="weight of min(v_y0, v_f) / v_f, the ego's speed as a fraction of free flow (R3 does not value "
+            "speed behind a slow leader); 0 is the paper",
+    )
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -47,6 +48,7 @@ class Plan:
     quick: bool = False
     pretrained: bool = False
     overrides: tuple[str, ...] = field(default_factory=tuple)
+    jobs: int = 1  # training runs at once, each in its own process on one core
 
     def episodes_for(self, preset_name: str, scenario: int) -> int | None:
         if self.train_episodes is None:
@@ -101,19 +103,25 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
 
         jobs = [(s, a, p, seed) for s in plan.scenarios for p in plan.presets
                 for a in _algos(plan, p) for seed in plan.seeds]
+        pending = []
         for i, (scenario, algo, preset_name, seed) in enumerate(jobs, 1):
             cfg = _config(preset_name, plan.overrides)
             configs[label(algo, preset_name)] = cfg
             run_dir = out / "runs" / f"s{scenario}-{algo}-{preset_name}-seed{seed}"
             episodes = plan.episodes_for(preset_name, scenario) or episode_budget(cfg, scenario)
             what = f"scenario {scenario}, {algo}, preset {preset_name}, seed {seed}"
+            policies[(label(algo, preset_name), scenario, seed)] = str(run_dir)
             if _episodes_done(run_dir) >= episodes:
                 _stage(f"train {i}/{len(jobs)}: {what}: finished run reused")
-            else:
+            elif plan.jobs == 1:
                 _stage(f"train {i}/{len(jobs)}: {what}")
                 train(cfg, scenario, algo, seed, run_dir, episodes=episodes,
                       resume=(run_dir / CHECKPOINT_NAME).exists(), progress=progress)
-            policies[(label(algo, preset_name), scenario, seed)] = str(run_dir)
+            else:
+                pending.append((what, (cfg, scenario, algo, seed, str(run_dir), episodes,
+                                       (run_dir / CHECKPOINT_NAME).exists())))
+        if pending:
+            _train_in_parallel(pending, plan.jobs, progress)
     wall["train"] = time.perf_counter() - start
 
     # 2. evaluation: every policy and MOBIL+IDM on the same episodes
@@ -157,6 +165,37 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
     )
     (out / "reproduce.json").write_text(json.dumps({"wall_times": wall, "plan": _plan_dict(plan)}, indent=2))
     return {"rows": rows, "figures": figures, "animations": animations, "report": report}
+
+
+def _train_job(job: tuple) -> None:
+    """One training run in a worker process (``--jobs``); XLA on one thread, no progress bar."""
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    from hybridlane.experiments.train import train
+
+    cfg, scenario, algo, seed, run_dir, episodes, resume = job
+    train(cfg, scenario, algo, seed, Path(run_dir), episodes=episodes, resume=resume, progress=False)
+
+
+def _train_in_parallel(pending: list[tuple[str, tuple]], jobs: int, progress: bool) -> None:
+    """Train ``pending`` runs, ``jobs`` processes at a time. Each run is seeded on its own, so the
+    results equal those of the one-at-a-time loop; an interrupted run resumes on the next call."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    from tqdm.auto import tqdm
+
+    _stage(f"train {len(pending)} runs, {min(jobs, len(pending))} at a time")
+    bar = tqdm(total=len(pending), desc="training runs", unit="run", disable=not progress)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        running = {pool.submit(_train_job, job): what for what, job in pending}
+        while running:
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                what = running.pop(future)
+                future.result()  # a failed run stops the reproduction with its own error
+                _stage(f"trained: {what}")
+                bar.update(1)
+    bar.close()
 
 
 def shipped_policies() -> dict[int, str]:
@@ -242,6 +281,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-episodes", type=int, default=None, help="perturbed evaluation episodes (default 100)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a config value of every run (repeatable)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="training runs at once, one core each (default: the machine's cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -259,6 +300,8 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
     if args.episodes is not None and args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     if args.eval_episodes is not None and args.eval_episodes < 1:
         raise UsageError(f"--eval-episodes must be at least 1, got {args.eval_episodes}")
     overrides = tuple(args.overrides)
@@ -273,7 +316,8 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     return Plan(scenarios=tuple(args.scenarios), presets=tuple(args.presets),
                 algos=tuple(args.algos) if args.algos else None,
                 seeds=tuple(range(args.seeds)), train_episodes=train_episodes, eval_episodes=eval_episodes,
-                quick=args.quick, pretrained=args.pretrained, overrides=overrides)
+                quick=args.quick, pretrained=args.pretrained, overrides=overrides,
+                jobs=args.jobs or max(1, len(os.sched_getaffinity(0))))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -11,8 +11,9 @@ import numpy as np
 
 from hybridlane.config import Config
 
-# R1..R5 of the paper, then our comfort term (weight 0 in the paper preset, 0.3 in default)
-TERM_NAMES = ("safety_vehicles", "safety_boundary", "car_following", "lane_keeping", "lane_changing", "comfort")
+# R1..R5 of the paper, then our comfort and efficiency terms (weight 0 in the paper preset)
+TERM_NAMES = ("safety_vehicles", "safety_boundary", "car_following", "lane_keeping", "lane_changing", "comfort",
+              "efficiency")
 
 
 def bounded_log2(distance: np.ndarray, threshold: float, bound: float) -> np.ndarray:
@@ -76,7 +77,21 @@ def comfort(ax0: np.ndarray, ay0: np.ndarray) -> np.ndarray:
     return -(ax0 * ax0 + ay0 * ay0)
 
 
+def efficiency(vy0: np.ndarray, cfg: Config) -> np.ndarray:
+    """Ours, not the paper's: min(v_y0, v_f) / v_f, the ego's speed as a fraction of free flow.
+
+    R3's desired speed (Eq. 15-16) is the gap-based one behind a close leader, so following
+    a 5 m/s car scores as well as driving free at v_f and nothing pays for overtaking
+    (DECISIONS.md, "What a trial run showed"). Positive, like highway-env's high-speed
+    reward, so that ending the episode early never pays; capped at v_f so that R3 alone
+    governs the speed above it. Once settled behind a leader the ego's speed is the
+    leader's whatever the gap, so the settled time gap is still R3's.
+    Weighted by ``reward.weights.efficiency`` (0 = the paper)."""
+    v_f = cfg.road.free_flow_speed
+    return np.minimum(vy0, v_f) / v_f
+
+
 def weight_vector(cfg: Config) -> np.ndarray:
     w = cfg.reward.weights
     return np.array([w.safety_vehicles, w.safety_boundary, w.car_following, w.lane_keeping, w.lane_changing,
-                     w.comfort])
+                     w.comfort, w.efficiency])
