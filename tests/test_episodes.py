@@ -76,3 +76,20 @@ def test_ended_decision_step_stops_early():
     place(env, y=[0.0, 5.3, -30.0], vy=[10.0, 5.0, 5.0])  # collides within the first physics step
     _, _, term, _, info = env.step(KEEP)
     assert term and info["vehicles"]["t"].shape == (1,)
+
+
+def _brake_until_v2_leads(tie):
+    """Scenario 1: the ego brakes in lane 1 until V2 (lane 2, level at t = 0) is well ahead."""
+    env = LaneChangeEnv(scenario=1, config={"reward": {"ideal_lane_tie": tie}}, preset="paper")
+    _, info = env.reset(seed=0)
+    ideal = [info["ideal_lane"]]
+    for _ in range(40):  # 4 s at -3 m/s^2 (the ego stops after ~1.7 s), keeping lane
+        _, _, _, _, info = env.step((1, np.array([0.0, -3.0])))
+        ideal.append(info["ideal_lane"])
+    assert info["neighbours"]["V3"] == 2  # V2 now leads lane 2, at V1's speed: a tie in Eq. 7
+    return ideal
+
+
+def test_braking_makes_lane_1_ideal_under_eq_7_but_not_with_the_previous_tie_rule():
+    assert _brake_until_v2_leads("current")[0] == 2 and _brake_until_v2_leads("current")[-1] == 1
+    assert set(_brake_until_v2_leads("previous")) == {2}

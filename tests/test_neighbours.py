@@ -40,6 +40,16 @@ def test_ideal_lane_eq_7():
     assert ideal_lane(np.array([2]), roles_free, roles_free != MISSING, vy, 15.0)[0] == 2
 
 
+def test_ideal_lane_tie_keeps_the_previous_ideal_lane_when_asked():
+    vy_equal = np.array([[5.0, 5.0, 5.0], [5.0, 5.0, 5.0], [5.0, 5.0, 6.0]])
+    roles = np.array([[1, MISSING, 2, MISSING]] * 3)
+    found = roles != MISSING
+    ego_lane, previous = np.array([1, 2, 1]), np.array([2, 1, 1])
+    # rows 0-1: tie, so the previous ideal lane (not the current lane, as Eq. 7 alone gives); row 2: V3 faster wins
+    assert ideal_lane(ego_lane, roles, found, vy_equal, 15.0, previous).tolist() == [2, 1, 2]
+    assert ideal_lane(ego_lane, roles, found, vy_equal, 15.0).tolist() == [1, 2, 2]
+
+
 def test_lane_centre_eq_8():
     assert lane_centre(np.array([1, 2]), 3.75) == pytest.approx([1.875, 5.625])
 

@@ -75,6 +75,11 @@ class RewardConfig:
         "sign", "", "DECISIONS.md (Eq. 18 read with the text's sign)", choices=("sign", "speed"),
         doc="sign: +-|R^b| by the direction of v_x; speed: |R^b| v_x / v_x,max towards the ideal lane",
     )
+    ideal_lane_tie: str = param(
+        "current", "", "DECISIONS.md (Eq. 7: else the current lane)", choices=("current", "previous"),
+        doc="when neither lane's leader is strictly faster, the ideal lane is the ego's current lane (Eq. 7) or "
+            "the previous ideal lane (so braking or drifting across the line never makes a lane ideal)",
+    )
     terminal_penalty: float = param(
         0.0, "", "ours (DECISIONS.md trial)", hi=0.0,
         doc="added once, raw units, when an episode ends in a collision or a boundary exit",

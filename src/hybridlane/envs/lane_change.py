@@ -94,7 +94,8 @@ class LaneChangeEnv(gym.Env):
             "perturbed": perturb,
             "neighbours": dict(zip(ROLE_NAMES, self.sim.roles[0].tolist())),
             "vehicles": {"t": s.t.copy(), "x": s.x.copy(), "y": s.y.copy(), "vx": s.vx.copy(), "vy": s.vy.copy(),
-                         "ax": s.ax.copy(), "ay": s.ay.copy(), "lane": self.sim.lanes.copy()},
+                         "ax": s.ax.copy(), "ay": s.ay.copy(), "lane": self.sim.lanes.copy(),
+                         "ideal_lane": self.sim.ideal_lanes.copy()},
         }
         return obs[0], info
 

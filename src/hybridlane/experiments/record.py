@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 
 from hybridlane.config import Config
-from hybridlane.sim.neighbours import find_neighbours, ideal_lane
 from hybridlane.sim.rewards import TERM_NAMES
 
 VEHICLE_KEYS = ("x", "y", "vx", "vy", "ax", "ay")
@@ -159,13 +158,6 @@ class EpisodeTable:
             raise ValueError(f"{path}: not an episode table ({err})") from None
 
 
-def ideal_lanes(vehicles: dict[str, np.ndarray], cfg: Config) -> np.ndarray:
-    """n_0* (Eq. 7) for every row of step-major arrays [S, N], as the simulation computes it."""
-    lanes = np.asarray(vehicles["lane"], np.int64)
-    roles, found = find_neighbours(np.asarray(vehicles["y"], float), lanes)
-    return ideal_lane(lanes[:, 0], roles, found, np.asarray(vehicles["vy"], float), cfg.road.free_flow_speed)
-
-
 def _check_decision_steps(controller: Any, cfg: Config) -> None:
     wanted = getattr(controller, "decision_steps", None)
     if wanted is not None and wanted != cfg.dynamics.decision_steps:
@@ -212,7 +204,7 @@ def record_episode(env, controller, seed: int | None, perturb: bool, episode: in
         table = np.asarray(rewards)
         for i, name in enumerate(REWARD_COLUMNS):
             ego[name][ends] = table[:, i]
-    ego["ideal_lane"] = ideal_lanes(vehicles, cfg).astype(float)
+    ego["ideal_lane"] = np.concatenate([np.asarray(c["ideal_lane"], float).reshape(-1) for c in chunks])
     return EpisodeTable.from_arrays(episode, time, vehicles, ego)
 
 
@@ -247,7 +239,8 @@ def record_batch(
     obs = sim.reset(uniforms, np.asarray(perturb, bool))
     controller.reset_batch(e)
     s = sim.state
-    hist = [(s.t.copy()[None], s.kinematics.copy()[None], s.accel.copy()[None], sim.lanes.copy()[None])]
+    hist = [(s.t.copy()[None], s.kinematics.copy()[None], s.accel.copy()[None], sim.lanes.copy()[None],
+             sim.ideal_lanes.copy()[None])]
     valid = [np.ones((1, e), bool)]
     act_hist, reward_hist, last_rows = [], [], []
     alive = np.ones(e, bool)
@@ -260,7 +253,7 @@ def record_batch(
         n_sub = tr["t"].shape[0]
         kin = np.stack((tr["x"], tr["y"], tr["vx"], tr["vy"]), axis=-1)
         acc = np.stack((tr["ax"], tr["ay"]), axis=-1)
-        hist.append((tr["t"], kin, acc, tr["lane"]))
+        hist.append((tr["t"], kin, acc, tr["lane"], tr["ideal_lane"]))
         ok = (np.arange(n_sub)[:, None] < r.substeps[None, :]) & alive[None, :]
         valid.append(ok)
         act_hist.append(np.repeat(np.column_stack((k, r.applied))[None], n_sub, axis=0))
@@ -276,6 +269,7 @@ def record_batch(
     kin_all = np.concatenate([h[1] for h in hist])  # [S, E, N, 4]
     acc_all = np.concatenate([h[2] for h in hist])
     lane_all = np.concatenate([h[3] for h in hist])
+    ideal_all = np.concatenate([h[4] for h in hist])  # [S, E]
     valid_all = np.concatenate(valid)  # [S, E]
     nan_row = np.full((1, e, 3), np.nan)
     act_all = np.concatenate([nan_row] + act_hist)  # [S, E, 3]
@@ -292,7 +286,7 @@ def record_batch(
         rew = np.where(last_all[rows, i][:, None], rew_all[rows, i], np.nan)
         for j, name in enumerate(REWARD_COLUMNS):
             ego[name] = rew[:, j]
-        ego["ideal_lane"] = ideal_lanes(vehicles, cfg).astype(float)
+        ego["ideal_lane"] = ideal_all[rows, i].astype(float)
         tables.append(EpisodeTable.from_arrays(episodes[i], t_all[rows, i], vehicles, ego))
     return tables
 

@@ -105,12 +105,17 @@ class Simulation:
             self.obs[rows], self.lanes[rows], self.ideal_lanes[rows], self.roles[rows] = obs, lanes, target, roles
         return self.obs
 
-    def _perceive(self, s: TrafficState):
-        """Lanes, roles V1..V4, ideal lane and the neighbour block S1 of state ``s``."""
+    def _perceive(self, s: TrafficState, previous: np.ndarray | None = None):
+        """Lanes, roles V1..V4, ideal lane and the neighbour block S1 of state ``s``.
+
+        ``previous`` is the ideal lane a step before (None at a reset); it settles ties of Eq. 7
+        when ``reward.ideal_lane_tie`` is ``"previous"``."""
         cfg = self.cfg
         lanes = lane_index(s.x, cfg.road.lane_width)
         roles, found = find_neighbours(s.y, lanes)
-        target = ideal_lane(lanes[:, 0], roles, found, s.vy, cfg.road.free_flow_speed)
+        if cfg.reward.ideal_lane_tie == "current":
+            previous = None
+        target = ideal_lane(lanes[:, 0], roles, found, s.vy, cfg.road.free_flow_speed, previous)
         block = neighbour_block(s.kinematics, lanes, roles, found, cfg)
         return lanes, roles, found, target, block
 
@@ -146,6 +151,7 @@ class Simulation:
         coll = bound = end = np.zeros(e, bool)
         substeps = np.zeros(e, np.int64)
         history: list[tuple] = []
+        target = self.ideal_lanes
         for _ in range(cfg.dynamics.decision_steps):
             before = None if all_alive else self.state.copy()
             accel = self.traffic(self.state, self.profile)
@@ -153,7 +159,7 @@ class Simulation:
             integrate(self.state, accel, cfg.dynamics, self._speed_bounds)
             if before is not None:  # ended environments stay frozen
                 self.state.assign(before, ~alive)
-            lanes, roles, found, target, block = self._perceive(self.state)
+            lanes, roles, found, target, block = self._perceive(self.state, target)
             sub_terms = self._reward_terms(lanes, roles, found, target, block)
             s = self.state
             if all_alive:
@@ -169,7 +175,7 @@ class Simulation:
                 bound = bound | (alive & events.boundary_exit(s.x[:, 0], cfg))
                 end = end | (alive & events.end_of_section(s.y, cfg))
             if record:
-                history.append((s.t.copy(), s.kinematics.copy(), s.accel, lanes))
+                history.append((s.t.copy(), s.kinematics.copy(), s.accel, lanes, target))
             alive = ~(coll | bound | end)
             all_alive = bool(alive.all())
             if not all_alive and not alive.any():
@@ -194,10 +200,10 @@ class Simulation:
 
 
 def _stack_history(history: list[tuple]) -> dict[str, np.ndarray]:
-    """Per-physics-step records as arrays [n_sub, E, N] (``t``: [n_sub, E])."""
+    """Per-physics-step records as arrays [n_sub, E, N] (``t`` and ``ideal_lane``: [n_sub, E])."""
     if len(history) == 1:
-        t, kin, accel, lanes = (a[None] for a in history[0])
+        t, kin, accel, lanes, ideal = (a[None] for a in history[0])
     else:
-        t, kin, accel, lanes = (np.stack(a) for a in zip(*history))
+        t, kin, accel, lanes, ideal = (np.stack(a) for a in zip(*history))
     return {"t": t, "x": kin[..., 0], "y": kin[..., 1], "vx": kin[..., 2], "vy": kin[..., 3],
-            "ax": accel[..., 0], "ay": accel[..., 1], "lane": lanes}
+            "ax": accel[..., 0], "ay": accel[..., 1], "lane": lanes, "ideal_lane": ideal}

@@ -32,16 +32,23 @@ def find_neighbours(y: np.ndarray, lanes: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def ideal_lane(
-    ego_lane: np.ndarray, roles: np.ndarray, found: np.ndarray, vy: np.ndarray, free_flow_speed: float
+    ego_lane: np.ndarray, roles: np.ndarray, found: np.ndarray, vy: np.ndarray, free_flow_speed: float,
+    previous: np.ndarray | None = None,
 ) -> np.ndarray:
     """Eq. 7: the adjacent lane when its leader (V3) is strictly faster than the current one (V1).
 
-    A missing leader counts as driving at the free-flow speed v_f.
+    A missing leader counts as driving at the free-flow speed v_f. On a tie, Eq. 7 keeps
+    the current lane; given ``previous`` [E] (``reward.ideal_lane_tie = "previous"``) a tie
+    keeps the previous ideal lane instead, so that a lane becomes ideal only by being
+    strictly faster, never by the ego braking or drifting across the line.
     """
     rows = np.arange(vy.shape[0])[:, None]
     leader_roles = roles[:, LEADER_V1 :: LEADER_V3 - LEADER_V1]  # V1 and V3
     leaders = np.where(found[:, LEADER_V1 :: LEADER_V3 - LEADER_V1], vy[rows, leader_roles], free_flow_speed)
-    return np.where(leaders[:, 1] > leaders[:, 0], 3 - ego_lane, ego_lane)
+    by_eq_7 = np.where(leaders[:, 1] > leaders[:, 0], 3 - ego_lane, ego_lane)
+    if previous is None:
+        return by_eq_7
+    return np.where(leaders[:, 1] == leaders[:, 0], previous, by_eq_7)
 
 
 def lane_centre(lane: np.ndarray, lane_width: float) -> np.ndarray:
