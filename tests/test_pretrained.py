@@ -1,7 +1,8 @@
 """The shipped policies (``pretrained:sN``) against the agent issue's criteria.
 
 Each shipped policy is evaluated on its scenario's unperturbed episode and 20 perturbed
-ones (the evaluation command's perturbations), beside MOBIL+IDM on the same episodes.
+ones (the evaluation command's perturbations), beside MOBIL+IDM on the same episodes, and
+checked with ``criteria.check_criteria`` (experiments/criteria.py defines each criterion).
 """
 
 import json
@@ -9,6 +10,7 @@ from importlib import resources
 
 import pytest
 
+from hybridlane.experiments.criteria import check_criteria
 from hybridlane.experiments.evaluate import evaluate, make_controller
 from hybridlane.config import preset
 from hybridlane.experiments.train import EXPECTED_LANES  # lanes entered, in order, per scenario
@@ -21,15 +23,17 @@ EPISODES = 20
 def _evaluate(spec, scenario):
     controller = make_controller(spec, scenario, preset("default"))
     cfg = getattr(controller, "config", preset("default"))
-    return evaluate(controller, scenario, EPISODES, 1000, cfg, progress=False)
+    return evaluate(controller, scenario, EPISODES, 1000, cfg, progress=False, keep_tables=True)
 
 
 @pytest.fixture(scope="module")
 def results():
+    """scenario -> check_criteria of the shipped policy against MOBIL+IDM."""
     out = {}
     for name in SHIPPED:
         scenario = int(name[1:])
-        out[scenario] = (_evaluate(f"pretrained:{name}", scenario), _evaluate("mobil-idm", scenario))
+        out[scenario] = check_criteria(_evaluate(f"pretrained:{name}", scenario), _evaluate("mobil-idm", scenario),
+                                       scenario)
     return out
 
 
@@ -43,27 +47,29 @@ def test_something_is_shipped():
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_no_collision_no_exit(results, name):
-    policy, _ = results[int(name[1:])]
-    assert all(not row["collision"] and not row["boundary_exit"] for row in policy.per_episode)
+    safe = results[int(name[1:])]["criteria"]["safe"]
+    assert safe["holds"], safe
 
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_expected_lane_changes_in_the_unperturbed_episode(results, name):
     scenario = int(name[1:])
-    policy, _ = results[scenario]
-    table = policy.tables[0]
-    lanes = table.pivot("lane")[:, 0]
-    entered = [int(b) for a, b in zip(lanes[:-1], lanes[1:]) if a != b]
-    assert tuple(entered) == EXPECTED_LANES[scenario]
+    assert results[scenario]["per_episode"][0]["lanes_entered"] == EXPECTED_LANES[scenario]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_no_lingering_and_never_alongside_v2(results, name):
+    crit = results[int(name[1:])]["criteria"]
+    assert crit["no_lingering"]["holds"], crit["no_lingering"]
+    assert crit["v2"]["holds"], crit["v2"]
 
 
 @pytest.mark.parametrize("name", SHIPPED)
 @pytest.mark.xfail(strict=True, reason="the shipped policies drive harder than MOBIL+IDM (docs/agent.md): "
                    "the reward has no comfort term in the default preset")
 def test_lower_comfort_and_inverse_ttc_than_mobil(results, name):
-    policy, mobil = results[int(name[1:])]
-    assert policy.summary["metrics"]["comfort"]["mean"] < mobil.summary["metrics"]["comfort"]["mean"]
-    assert policy.summary["metrics"]["max_inverse_ttc"]["mean"] < mobil.summary["metrics"]["max_inverse_ttc"]["mean"]
+    comparison = results[int(name[1:])]["criteria"]["comparison"]
+    assert comparison["holds"], comparison
 
 
 def test_batched_evaluation_matches_episode_by_episode():

@@ -1,0 +1,45 @@
+"""Check a policy against the agent issue's criteria (experiments/criteria.py), beside MOBIL+IDM.
+
+    python tools/criteria.py POLICY --scenario N [--episodes 100] [--seed 1000]
+
+POLICY is anything ``hybridlane evaluate --policy`` takes (a run directory, a checkpoint,
+``pretrained:sN``). Both controllers run the unperturbed episode and the same N perturbed
+ones under the policy's own config (as ``hybridlane evaluate --policy``); prints a markdown
+table: per criterion, the episodes that pass, whether it holds, and the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hybridlane.config import Config, preset
+from hybridlane.experiments.criteria import check_criteria, details_table
+from hybridlane.experiments.evaluate import evaluate, make_controller
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("policy", metavar="POLICY", help="run directory, checkpoint or pretrained:sN")
+    parser.add_argument("--scenario", type=int, required=True, choices=(1, 2, 3, 4))
+    parser.add_argument("--episodes", type=int, default=100, help="perturbed episodes (default 100)")
+    parser.add_argument("--seed", type=int, default=1000, help="seed of the episodes' starts (default 1000)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.seed < 0:
+        parser.error("--episodes must be at least 1 and --seed non-negative")
+    policy = make_controller(args.policy, args.scenario, preset("default"))
+    cfg = policy.config if isinstance(getattr(policy, "config", None), Config) else preset("default")
+    runs = {}
+    for name, controller in (("policy", policy), ("mobil-idm", make_controller("mobil-idm", args.scenario, cfg))):
+        runs[name] = evaluate(controller, args.scenario, args.episodes, args.seed, cfg, progress=not args.no_progress,
+                              keep_tables=True, name=args.policy if name == "policy" else name)
+    result = check_criteria(runs["policy"], runs["mobil-idm"], args.scenario, runs["policy"].config)
+    print(f"{args.policy}, scenario {args.scenario}: the unperturbed episode and {args.episodes} perturbed "
+          f"(seed {args.seed}); criteria {'hold' if result['holds'] else 'do NOT all hold'}\n")
+    print(details_table(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
