@@ -192,6 +192,20 @@ def test_report_carries_the_confirmation_and_no_banner_when_full(tmp_path, resul
     assert not (tmp_path / "report.html").exists()
 
 
+def test_report_lists_the_agent_criteria(tmp_path, results):
+    rows = report.table4_rows(results)
+    counts = {"passed": 21, "of": 21, "holds": True}
+    crit = {"safe": counts, "lanes": {"passed": 19, "of": 21, "holds": False}, "no_lingering": counts,
+            "v2": counts | {"ahead": 20, "behind": 1, "alongside": 0}, "time_gap": {"passed": None, "of": 21, "holds": None},
+            "comparison": {"passed": None, "of": None, "holds": False, "comfort": 0.6, "baseline_comfort": 0.1,
+                           "max_inverse_ttc": 0.4, "baseline_max_inverse_ttc": 0.1}}
+    md = report.report_markdown(tmp_path, rows=rows, criteria=[{"controller": "mpdqn-default", "seed": 0,
+                                                                "scenario": 2, "criteria": crit}])
+    assert ("| mpdqn-default (seed 0) | 2 | 21/21 | **19/21** | 21/21 | 21/21 (20 ahead, 1 behind, 0 alongside) "
+            "| – | **no** (C 0.6 vs 0.1, ITTC 0.4 vs 0.1) |") in md
+    assert "## Agent criteria (issue 4)" not in report.report_markdown(tmp_path, rows=rows)
+
+
 def test_markdown_to_html_subset():
     text = ("# T\n\npara **b** `x<y`\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n- one\n- two\n\n"
             "```\n<raw>\n```\n\n> quote\n\n![cap](f.png)\n")

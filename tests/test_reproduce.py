@@ -29,6 +29,15 @@ def test_writes_every_artefact(tiny_run):
         (tiny_run / "runs").glob("s1-*-default-seed0"))
 
 
+def test_report_has_the_agent_criteria(tiny_run):
+    md = (tiny_run / "report.md").read_text()
+    section = md[md.index("## Agent criteria (issue 4)"):]
+    section = section[: section.index("\n## ")]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and "(seed 0)" in line]
+    assert len(rows) == 4  # two scenarios, two presets; 3 episodes each (the unperturbed one and 2)
+    assert all(line.split(" | ")[1] in ("1", "3") and "/3" in line for line in rows)
+
+
 def test_table_has_a_row_per_scenario_and_controller(tiny_run):
     with open(tiny_run / "table4.csv") as fh:
         rows = list(csv.DictReader(fh))

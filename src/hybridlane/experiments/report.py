@@ -609,6 +609,7 @@ def report_markdown(
     environment: Mapping[str, str] | None = None,
     notes: Sequence[str] = (),
     title: str = REPORT_TITLE,
+    criteria: Sequence[Mapping[str, Any]] | None = None,
 ) -> str:
     """The report as markdown (``write_report`` documents the arguments)."""
     out_dir = Path(out_dir)
@@ -640,6 +641,14 @@ def report_markdown(
                          f"{_yes_no(c['max_inverse_ttc_lower'], c['max_inverse_ttc_separated'])} | "
                          f"{'yes' if c['agent_safe'] else 'no'} |")
         lines.append("")
+
+    if criteria:
+        from hybridlane.experiments.criteria import criteria_table
+
+        lines += ["## Agent criteria (issue 4)", "",
+                  "Episodes that pass each criterion of the agent issue, out of the unperturbed and perturbed "
+                  "evaluation episodes (bold: not every episode passes; experiments/criteria.py defines them).", "",
+                  criteria_table(criteria), ""]
 
     lines += ["## Why the `paper` preset behaves as it does", "", PAPER_PRESET_EXPLANATION.strip(), ""]
     default_cfg = (configs or {}).get("default")
@@ -718,7 +727,9 @@ def write_report(out_dir: str | Path, *, html_too: bool = True, **report_args: A
     - ``paper_preset_confirmation``: our runs' confirmation of the ``paper`` preset's
       behaviour, in plain words; None leaves a marked placeholder (``PLACEHOLDER``);
     - ``command`` (shown verbatim), ``environment`` (default: ``environment_info()``),
-      ``notes`` (paragraphs added after the figures), ``title``.
+      ``notes`` (paragraphs added after the figures), ``title``;
+    - ``criteria``: ``criteria.check_criteria`` results, each with its ``controller``: the
+      table "Agent criteria (issue 4)".
 
     Paths in the report are relative to ``out_dir``.
     """

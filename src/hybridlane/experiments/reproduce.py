@@ -8,7 +8,8 @@ Stages (each reuses what a previous run left under ``--out``):
 2. evaluate every trained policy and MOBIL+IDM on the same unperturbed and perturbed
    episodes (``eval/``);
 3. write Table 4 (``table4.csv``, ``table4.md``), Figures 5-9 (``figures/``), a GIF per
-   scenario and controller (``animations/``) and ``report.md`` / ``report.html``.
+   scenario and controller (``animations/``) and ``report.md`` / ``report.html`` (with each
+   agent's criteria of the agent issue, experiments/criteria.py).
 
 ``--pretrained`` skips training and uses the policies shipped with the package.
 """
@@ -77,6 +78,7 @@ def _stage(message: str) -> None:
 def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, Any]:
     """Run the plan into ``out``; returns {"rows", "figures", "animations", "report"}."""
     from hybridlane.experiments.animation import make_animations
+    from hybridlane.experiments.criteria import attach_checks, check_criteria
     from hybridlane.experiments.evaluate import evaluate, make_controller, write_evaluation
     from hybridlane.experiments.plots import make_figures
     from hybridlane.experiments.report import table4_rows, write_report, write_table4
@@ -129,6 +131,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
     baseline_cfg = _config("default", plan.overrides)
     configs.setdefault("mobil-idm", baseline_cfg)
     results: dict[tuple[str, int], list[Any]] = {}
+    criteria: list[dict[str, Any]] = []  # each agent's issue-4 criteria against MOBIL+IDM (evaluated first)
     jobs = [("mobil-idm", s, 0, "mobil-idm") for s in plan.scenarios] + [
         (lab, s, seed, spec) for (lab, s, seed), spec in policies.items()]
     for i, (lab, scenario, seed, spec) in enumerate(jobs, 1):
@@ -136,9 +139,14 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         controller = make_controller(spec, scenario, baseline_cfg)
         cfg = getattr(controller, "config", baseline_cfg)
         configs.setdefault(lab, cfg)
-        result = evaluate(controller, scenario, plan.eval_episodes, plan.eval_seed, cfg, progress=progress)
+        result = evaluate(controller, scenario, plan.eval_episodes, plan.eval_seed, cfg, progress=progress,
+                          keep_tables=True)
+        attach_checks(result, scenario)  # then keeps only the unperturbed episode's table
         write_evaluation(result, out / "eval" / f"s{scenario}-{lab}-seed{seed}", overwrite=True)
         results.setdefault((lab, scenario), []).append(result)
+        if lab != "mobil-idm":
+            criteria.append({"controller": lab, "seed": seed,
+                             **check_criteria(result, results[("mobil-idm", scenario)][0], scenario)})
     wall["evaluate"] = time.perf_counter() - start
 
     # 3. table, figures, animations, report
@@ -160,7 +168,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
     report = write_report(
         out, rows=rows, figures=figures, animations=animations, configs=configs,
         seeds={"training": list(plan.seeds), "evaluation": [plan.eval_seed]}, wall_times=wall,
-        quick=plan.quick, quick_note=quick_note, paper_preset_confirmation=_paper_preset_text(rows),
+        quick=plan.quick, quick_note=quick_note, paper_preset_confirmation=_paper_preset_text(rows), criteria=criteria,
         command=" ".join(["hybridlane", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("hybridlane") else None,
     )
     (out / "reproduce.json").write_text(json.dumps({"wall_times": wall, "plan": _plan_dict(plan)}, indent=2))
