@@ -6,15 +6,21 @@
 
 Update: one compiled call runs K updates (lax.scan) on minibatches sampled from a
 filled replay buffer; updates/s counts the sampling and the host-to-device copy too.
+PyTorch eager (``torch_pdqn.py``, if ``torch`` imports: the ``bench`` extra): the same
+P-DQN and MP-DQN update, one minibatch per call from the same buffer, one thread; it is
+first checked against the JAX update (same weights, same batches), then timed, and
+the ratio JAX / torch is printed. Every timing is the best of ``--repeats`` windows,
+taken in turn (JAX and torch interleaved), so a burst of load from other work hurts
+neither side alone.
 End to end: ``train`` on scenario 1 of the chosen preset for a few episodes,
 steps/s = stored transitions / wall time (env + act + store + update).
-A PyTorch eager version of the same update runs only if ``torch`` is importable.
-Pins XLA to one thread (``--threads`` to change) before JAX is imported.
+Pins XLA and torch to one thread (``--threads`` to change) before either is imported.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -28,6 +34,8 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[], metavar="a.b=v")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int, default=0,
+                    help="timed windows per measurement, the best kept (default 5; 3 with --quick)")
     ap.add_argument("--episodes", type=int, default=120, help="episodes of the end-to-end run")
     ap.add_argument("--skip-train", action="store_true")
     args = ap.parse_args()
@@ -45,7 +53,8 @@ def main() -> int:
     from hybridlane.config import preset, with_overrides
 
     base = with_overrides(preset(args.preset), args.set)
-    seconds = 1.0 if args.quick else 3.0
+    window = 0.5 if args.quick else 1.0
+    repeats = args.repeats or (3 if args.quick else 5)
     results: dict[str, float] = {}
     rng = np.random.default_rng(0)
     buf = ReplayBuffer(20_000)
@@ -53,28 +62,46 @@ def main() -> int:
     buf.add(obs=rng.normal(size=(n, 24)).astype(np.float32), k=rng.integers(0, 3, n),
             params=(0.1 * rng.normal(size=(n, 3, 2))).astype(np.float32), reward=rng.normal(size=n).astype(np.float32),
             next_obs=rng.normal(size=(n, 24)).astype(np.float32), terminated=(rng.random(n) < 0.05).astype(np.float32))
+    batch_size = base.agent.batch_size
+    runners = {}  # name -> (one timed window: updates/s)
+    agents = {}
     for algo in ("pdqn", "mpdqn"):
         cfg = dataclasses.replace(base, agent=dataclasses.replace(base.agent, algo=algo))
-        agent = build_agent(cfg)
-        state = agent.init(jax.random.key(0))
+        agent = agents[algo] = build_agent(cfg)
         for k in (1, 8, 32):
-            state, _ = agent.update_many(state, buf.sample(rng, cfg.agent.batch_size, k))  # compile
-            jax.block_until_ready(state)
-            done, t0 = 0, time.perf_counter()
-            while time.perf_counter() - t0 < seconds:
-                state, metrics = agent.update_many(state, buf.sample(rng, cfg.agent.batch_size, k))
-                done += k
-            jax.block_until_ready(state)
-            rate = done / (time.perf_counter() - t0)
-            results[f"{algo}_updates_per_s_K{k}"] = rate
-            print(f"{algo:6s} update, batch {cfg.agent.batch_size}, {k:2d} per call: {rate:8.0f} updates/s", flush=True)
+            cell = [agent.init(jax.random.key(0))]
+            cell[0], _ = agent.update_many(cell[0], buf.sample(rng, batch_size, k))  # compile
+            jax.block_until_ready(cell[0])
+            runners[f"{algo}_updates_per_s_K{k}"] = functools.partial(_time_jax, agent, cell, buf, rng, k, window)
 
-    torch_rate = _torch_eager(base, seconds)
-    if torch_rate is not None:
-        results["torch_eager_pdqn_updates_per_s"] = torch_rate
-        print(f"torch eager P-DQN update: {torch_rate:8.0f} updates/s")
+    torch_pdqn = _import_torch_pdqn(args.threads)
+    if torch_pdqn is None:
+        print("torch not importable (pip install -e '.[bench]'): no PyTorch eager comparison", flush=True)
     else:
-        print("torch not importable: no PyTorch eager comparison")
+        for algo, agent in agents.items():
+            diff = _check_torch_against_jax(torch_pdqn, agent, buf, rng)
+            results[f"torch_{algo}_max_param_diff"] = diff
+            print(f"torch {algo} update vs JAX, same weights and batches, 5 updates: max |parameter difference| "
+                  f"{diff:.1e}", flush=True)
+            net = torch_pdqn.TorchPDQN(agent.cfg, agent.low, agent.high, agent.obs_scale, agent.multipass)
+            runners[f"torch_{algo}_updates_per_s"] = functools.partial(_time_torch, torch_pdqn, net, buf, rng,
+                                                                       batch_size, window)
+    for run in runners.values():  # warm-up, untimed: torch's first calls allocate
+        run()
+    for _ in range(repeats):
+        for name, run in runners.items():
+            results[name] = max(results.get(name, 0.0), run())
+    print(f"updates/s, batch {batch_size}, best of {repeats} x {window:g} s windows, {args.threads} thread(s):")
+    for algo in ("pdqn", "mpdqn"):
+        jax_rates = {k: results[f"{algo}_updates_per_s_K{k}"] for k in (1, 8, 32)}
+        line = f"  {algo:6s} JAX " + "  ".join(f"K={k:<2d} {r:6.0f}" for k, r in jax_rates.items())
+        torch_rate = results.get(f"torch_{algo}_updates_per_s")
+        if torch_rate:
+            ratios = "  ".join(f"K={k}: {r / torch_rate:.2f}x" for k, r in jax_rates.items())
+            line += f"   torch eager {torch_rate:6.0f}   JAX / torch {ratios}"
+            for k, r in jax_rates.items():
+                results[f"{algo}_jax_over_torch_K{k}"] = r / torch_rate
+        print(line, flush=True)
 
     if not args.skip_train:
         from hybridlane.experiments.train import train
@@ -99,61 +126,55 @@ def main() -> int:
                 print(f"{algo:6s} train scenario 1, {args.episodes} episodes: {steps} steps in {wall:.1f} s "
                       f"= {steps / wall:.0f} steps/s incl. compile and warm-up; {steady:.0f} steps/s while updating "
                       f"({cfg.agent.updates_per_transition:g} update per step)", flush=True)
-    print(json.dumps({k: round(v, 1) for k, v in results.items()}))
+    print(json.dumps({k: round(v, 1) if abs(v) >= 1 else float(f"{v:.2g}") for k, v in results.items()}))
     return 0
 
 
-def _torch_eager(cfg, seconds: float) -> float | None:
-    """The same P-DQN update in PyTorch eager mode (one thread), or None without torch."""
+def _time_jax(agent, cell: list, buf, rng, k: int, seconds: float) -> float:
+    """Updates/s of ``agent.update_many`` (K per call) over one window; ``cell`` holds the state."""
+    import jax
+
+    done, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        cell[0], _ = agent.update_many(cell[0], buf.sample(rng, agent.cfg.batch_size, k))
+        done += k
+    jax.block_until_ready(cell[0])
+    return done / (time.perf_counter() - t0)
+
+
+def _import_torch_pdqn(threads: int):
+    """benchmarks/torch_pdqn.py with torch pinned to ``threads``, or None without torch."""
     try:
         import torch
     except ImportError:
         return None
-    import torch.nn as tnn
+    torch.set_num_threads(threads)
+    torch.set_num_interop_threads(threads)
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import torch_pdqn
 
-    torch.set_num_threads(1)
-    a = cfg.agent
-    f, hsz, layers = a.conv_features, a.hidden_size, a.hidden_layers
+    return torch_pdqn
 
-    class Net(tnn.Module):
-        def __init__(self, extra: int, out: int):
-            super().__init__()
-            self.conv = tnn.Conv1d(5, f, 1)
-            dims = [4 * f + 4 + extra] + [hsz] * layers
-            self.mlp = tnn.Sequential(*[m for i in range(layers) for m in (tnn.Linear(dims[i], dims[i + 1]), tnn.ReLU())],
-                                      tnn.Linear(hsz, out))
 
-        def forward(self, s, x=None):
-            h = torch.relu(self.conv(s[:, :20].reshape(-1, 4, 5).transpose(1, 2))).flatten(1)
-            h = torch.cat([h, s[:, 20:]] + ([x] if x is not None else []), 1)
-            return self.mlp(h)
+def _check_torch_against_jax(torch_pdqn, agent, buf, rng, updates: int = 5) -> float:
+    """Both updates from the same weights on the same minibatches: the largest parameter difference after."""
+    import jax
 
-    actor, critic = Net(0, 6), Net(6, 3)
-    actor_t, critic_t = Net(0, 6), Net(6, 3)
-    actor_t.load_state_dict(actor.state_dict()), critic_t.load_state_dict(critic.state_dict())
-    oa, oc = torch.optim.Adam(actor.parameters(), a.actor_lr), torch.optim.Adam(critic.parameters(), a.critic_lr)
-    b = a.batch_size
+    state = agent.init(jax.random.key(1))
+    net = torch_pdqn.TorchPDQN(agent.cfg, agent.low, agent.high, agent.obs_scale, agent.multipass)
+    net.load_jax(state)
+    for _ in range(updates):
+        batch = buf.sample(rng, agent.cfg.batch_size, 1)
+        state, _ = agent.update_many(state, batch)
+        net.update(torch_pdqn.as_torch({key: value[0] for key, value in batch.items()}))
+    return net.max_difference(state)
 
-    def step():
-        s, s2 = torch.randn(b, 24), torch.randn(b, 24)
-        k, x, r, d = torch.randint(0, 3, (b,)), torch.randn(b, 6), torch.randn(b), torch.zeros(b)
-        with torch.no_grad():
-            y = r + a.gamma * (1 - d) * critic_t(s2, torch.tanh(actor_t(s2))).max(1).values
-        q = critic(s, x).gather(1, k[:, None])[:, 0]
-        loss = ((q - y) ** 2).mean()
-        oc.zero_grad(), loss.backward(), tnn.utils.clip_grad_norm_(critic.parameters(), a.max_grad_norm), oc.step()
-        aloss = -critic(s, torch.tanh(actor(s))).sum(1).mean()
-        oa.zero_grad(), aloss.backward(), tnn.utils.clip_grad_norm_(actor.parameters(), a.max_grad_norm), oa.step()
-        with torch.no_grad():
-            for net, tgt, rate in ((critic, critic_t, a.critic_target_rate), (actor, actor_t, a.actor_target_rate)):
-                for p, pt in zip(net.parameters(), tgt.parameters()):
-                    pt.mul_(1 - rate).add_(rate * p)
 
-    for _ in range(20):
-        step()
+def _time_torch(torch_pdqn, net, buf, rng, batch_size: int, seconds: float) -> float:
+    """Updates/s of the eager update over one window, sampling each minibatch from ``buf`` as JAX's does."""
     done, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        step()
+        net.update(torch_pdqn.as_torch({key: value[0] for key, value in buf.sample(rng, batch_size, 1).items()}))
         done += 1
     return done / (time.perf_counter() - t0)
 
