@@ -68,7 +68,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dynamics": {"decision_steps": 5},
         # Without the terminal penalty an early boundary exit ends the penalties and beats the lane change;
         # the comfort cost (ours, docs/agent.md) makes the learned control 3x smoother at no cost in safety.
-        "reward": {"terminal_penalty": -1000.0, "weights": {"comfort": 0.3}},
+        # R3 does not value speed behind a slow leader and Eq. 7 lets the ego make a lane ideal by braking,
+        # so scenario 3's overtaking never paid; R5 as a constant +-|R^b| paid for creeping and weaving
+        # (docs/departures.md): an efficiency term, R5 proportional to v_x, ties of Eq. 7 keep the ideal lane.
+        "reward": {"terminal_penalty": -1000.0, "weights": {"comfort": 0.3, "efficiency": 5.0},
+                   "lane_changing_form": "speed", "ideal_lane_tie": "previous"},
         # Reaching the section's end is a time limit of the scenario, not a failure: bootstrap there.
         "episode": {"end_of_section": "truncated"},
         # docs/agent.md: MP-DQN learned scenario 1, P-DQN not (same seed); gamma 0.95 per 0.5 s decision
