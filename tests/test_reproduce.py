@@ -74,6 +74,7 @@ def test_rerun_reuses_finished_runs(tiny_run, capsys):
         (["--scenarios", "7"], "unknown scenario 7"),
         (["--seeds", "0"], "--seeds must be at least 1"),
         (["--jobs", "0"], "--jobs must be at least 1"),
+        (["--paper-seeds", "0"], "--paper-seeds must be at least 1"),
         (["--presets", "fast"], "unknown preset 'fast'"),
         (["--set", "reward.delta_9=1"], "unknown config key 'reward.delta_9'"),
     ],
@@ -99,3 +100,15 @@ def test_pretrained_evaluates_the_shipped_policies(tmp_path):
     controllers = {(r["scenario"], r["controller"]) for r in rows}
     assert ("1", f"{shipped[1]}-default") in controllers and ("1", "mobil-idm") in controllers
     assert ("3", "mobil-idm") in controllers and not (out / "runs").exists()  # nothing trained
+
+
+def test_paper_seeds_sets_the_paper_preset_apart():
+    import argparse
+
+    from hybridlane.experiments.reproduce import add_arguments, plan_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    plan = plan_from_args(parser.parse_args(["--seeds", "3", "--paper-seeds", "1"]))
+    assert plan.seeds_for("default") == (0, 1, 2) and plan.seeds_for("paper") == (0,)
+    assert plan_from_args(parser.parse_args(["--seeds", "2"])).seeds_for("paper") == (0, 1)

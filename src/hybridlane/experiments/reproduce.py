@@ -43,6 +43,7 @@ class Plan:
     presets: tuple[str, ...] = PRESET_NAMES
     algos: tuple[str, ...] | None = None  # None: each preset's own agent.algo
     seeds: tuple[int, ...] = (0,)
+    preset_seeds: dict[str, tuple[int, ...]] = field(default_factory=dict)  # preset -> seeds, overrides ``seeds``
     train_episodes: dict[str, dict[int, int]] | None = None  # preset -> scenario -> episodes
     eval_episodes: int = 100
     eval_seed: int = 1000
@@ -50,6 +51,9 @@ class Plan:
     pretrained: bool = False
     overrides: tuple[str, ...] = field(default_factory=tuple)
     jobs: int = 1  # training runs at once, each in its own process on one core
+
+    def seeds_for(self, preset_name: str) -> tuple[int, ...]:
+        return self.preset_seeds.get(preset_name, self.seeds)
 
     def episodes_for(self, preset_name: str, scenario: int) -> int | None:
         if self.train_episodes is None:
@@ -104,7 +108,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         from hybridlane.experiments.train import episode_budget, train
 
         jobs = [(s, a, p, seed) for s in plan.scenarios for p in plan.presets
-                for a in _algos(plan, p) for seed in plan.seeds]
+                for a in _algos(plan, p) for seed in plan.seeds_for(p)]
         pending = []
         for i, (scenario, algo, preset_name, seed) in enumerate(jobs, 1):
             cfg = _config(preset_name, plan.overrides)
@@ -167,7 +171,8 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                       "agents are barely trained. `hybridlane reproduce --pretrained` evaluates the shipped policies.")
     report = write_report(
         out, rows=rows, figures=figures, animations=animations, configs=configs,
-        seeds={"training": list(plan.seeds), "evaluation": [plan.eval_seed]}, wall_times=wall,
+        seeds={**{f"training ({p})": list(plan.seeds_for(p)) for p in plan.presets}, "evaluation": [plan.eval_seed]},
+        wall_times=wall,
         quick=plan.quick, quick_note=quick_note, paper_preset_confirmation=_paper_preset_text(rows), criteria=criteria,
         command=" ".join(["hybridlane", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("hybridlane") else None,
     )
@@ -243,7 +248,7 @@ def _training_curves(out: Path, plan: Plan) -> dict[int, dict[str, list[Path]]]:
         for preset_name in plan.presets:
             for algo in _algos(plan, preset_name):
                 paths = [out / "runs" / f"s{scenario}-{algo}-{preset_name}-seed{seed}" / "scalars.csv"
-                         for seed in plan.seeds]
+                         for seed in plan.seeds_for(preset_name)]
                 paths = [p for p in paths if p.exists()]
                 if paths:
                     curves.setdefault(scenario, {})[label(algo, preset_name)] = paths
@@ -281,6 +286,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="small budgets: every artefact in minutes")
     p.add_argument("--pretrained", action="store_true", help="use the shipped policies instead of training")
     p.add_argument("--seeds", type=int, default=1, help="training seeds per scenario and preset (0..N-1)")
+    p.add_argument("--paper-seeds", type=int, default=None,
+                   help="training seeds for the paper preset, if not --seeds (it is shown to fail)")
     p.add_argument("--scenarios", type=int, nargs="+", default=list(SCENARIOS), help="scenarios to run")
     p.add_argument("--presets", nargs="+", default=list(PRESET_NAMES), help="presets to train (default paper)")
     p.add_argument("--algos", nargs="+", default=None,
@@ -306,6 +313,8 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         raise UsageError(f"unknown algorithm {bad[0]!r}: choose from pdqn, mpdqn")
     if args.seeds < 1:
         raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
+    if args.paper_seeds is not None and args.paper_seeds < 1:
+        raise UsageError(f"--paper-seeds must be at least 1, got {args.paper_seeds}")
     if args.episodes is not None and args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
     if args.jobs is not None and args.jobs < 1:
@@ -323,7 +332,9 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     eval_episodes = args.eval_episodes or (QUICK_EVAL_EPISODES if args.quick else 100)
     return Plan(scenarios=tuple(args.scenarios), presets=tuple(args.presets),
                 algos=tuple(args.algos) if args.algos else None,
-                seeds=tuple(range(args.seeds)), train_episodes=train_episodes, eval_episodes=eval_episodes,
+                seeds=tuple(range(args.seeds)),
+                preset_seeds={} if args.paper_seeds is None else {"paper": tuple(range(args.paper_seeds))},
+                train_episodes=train_episodes, eval_episodes=eval_episodes,
                 quick=args.quick, pretrained=args.pretrained, overrides=overrides,
                 jobs=args.jobs or max(1, len(os.sched_getaffinity(0))))
 
