@@ -483,12 +483,20 @@ the manoeuvre the paper shows. Three things combine:
   becomes lane 2's leader at V1's speed, Eq. 7 then makes the current lane ideal, and
   the lane-keeping penalty vanishes without any lane change.
 
+- **Nothing pays for overtaking, and R5 pays for creeping.** R3's desired speed is
+  gap-based behind a close leader, so following a slow car scores as well as driving
+  free; and R5 as a constant +-20 pays for any lateral speed towards the ideal lane,
+  however small, so weaving back and forth across the line collects it again and again.
+  Scenario 3's two lane changes need both fixed.
+
 So a P-DQN trained on the `paper` preset learns to brake, to linger, or to leave the
 road, rather than to pass V2 and change lane. The `default` preset changes only what
-the paper leaves open or what the trial showed it must (a decision held over several
+the paper leaves open or what measurements showed it must: a decision held over several
 physics steps, a horizon that spans a lane change, a one-off penalty for a crash or a
-road exit); with such changes the trial's agent learned the paper's order in
-scenario 1: pass V2, then change lane. docs/departures.md gives the evidence for each.
+road exit (the trial's agent then learned the paper's order in scenario 1: pass V2, then
+change lane), and, for scenarios 2-4, a small reward for speed, R5 proportional to the
+lateral speed, and ties of Eq. 7 keeping the ideal lane. docs/departures.md gives the
+evidence for each.
 """
 
 DIFFERENCES_TEXT = """\
