@@ -132,3 +132,19 @@ def test_a_collision_and_a_boundary_exit():
     off = table(np.array([[1.875], [1.0], [0.8]]), np.zeros((3, 1)))
     assert metrics.boundary_exit(off, CFG)  # 0.8 - 0.9 < 0: the body leaves the road
     assert not metrics.boundary_exit(table(np.array([[1.875], [1.0]]), np.zeros((2, 1))), CFG)
+
+
+@pytest.mark.parametrize("scenario", [1, 3])
+def test_inverse_ttc_reward_term_is_minus_the_metric_series(scenario):
+    """The env's inverse_ttc term (roles V1..V4) equals -(Eq. 30 series) of metrics.py (all vehicles)."""
+    from hybridlane.baselines import MobilIdmController
+    from hybridlane.envs.lane_change import LaneChangeEnv
+    from hybridlane.experiments.record import record_episode
+
+    cfg = preset("paper")  # one physics step per decision: one term value per step
+    env = LaneChangeEnv(scenario, cfg)
+    table = record_episode(env, MobilIdmController(cfg), seed=0, perturb=True)
+    _, series = metrics.inverse_ttc_series(table, cfg)
+    term = table.pivot("reward_inverse_ttc")[1:, 0]
+    assert series[1:].max() > 0.05  # the baseline does close on someone
+    np.testing.assert_allclose(-term, series[1:], atol=1e-12)

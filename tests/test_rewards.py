@@ -122,7 +122,7 @@ def test_r5_speed_form_is_proportional():
 
 
 def test_weights_of_eq_19():
-    assert rewards.weight_vector(CFG) == pytest.approx([20, 20, 0.5, 3, 1, 0, 0])  # comfort, efficiency: ours, off
+    assert rewards.weight_vector(CFG) == pytest.approx([20, 20, 0.5, 3, 1, 0, 0, 0])  # comfort, efficiency, inverse TTC: ours, off
 
 
 def test_comfort_term_is_minus_the_squared_acceleration():
@@ -132,3 +132,18 @@ def test_comfort_term_is_minus_the_squared_acceleration():
 def test_efficiency_term_is_the_fraction_of_free_flow_speed():
     # v_f = 15 m/s: 5 m/s -> 1/3, at v_f -> 1, capped above v_f, standstill -> 0
     assert rewards.efficiency(np.array([5.0, 15.0, 17.0, 0.0]), CFG) == pytest.approx([1 / 3, 1.0, 1.0, 0.0])
+
+
+def test_inverse_ttc_term_is_the_worst_closing_rate_over_the_roles():
+    # block rows (dx, dy, dvx, dvy, dn) = ego minus neighbour, for V1..V4
+    block = np.zeros((1, 4, 5))
+    block[0, 0, :4] = [0.0, -20.0, 0.0, 6.0]  # V1 20 m ahead, ego 6 m/s faster: 0.3 1/s
+    block[0, 1, :4] = [0.0, 10.0, 0.0, 1.0]  # V2 10 m behind, ego faster: opening, 0
+    block[0, 2, :4] = [-2.0, -5.0, 0.8, 0.0]  # V3 alongside, 2 m to the right, ego moving towards it: 0.4 1/s
+    block[0, 3, :4] = [0.0, 30.0, 0.0, -9.0]  # V4 30 m behind closing at 9 m/s, but not found
+    found = np.array([[True, True, True, False]])
+    assert rewards.inverse_ttc(block, found, CFG) == pytest.approx([-0.4])
+    block[0, 2, 0] = -3.0  # beyond delta_1 = 2.8 m laterally: V3 only counts laterally, 0.8 / 3
+    assert rewards.inverse_ttc(block, found, CFG) == pytest.approx([-0.3])
+    block[0, 0, 1] = -0.01  # a closing leader 1 cm ahead: 600 1/s, bounded by 1 / dt
+    assert rewards.inverse_ttc(block, found, CFG) == pytest.approx([-1.0 / CFG.dynamics.dt])

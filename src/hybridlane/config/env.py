@@ -58,6 +58,11 @@ class RewardWeights:
         doc="weight of min(v_y0, v_f) / v_f, the ego's speed as a fraction of free flow (R3 does not value "
             "speed behind a slow leader); 0 is the paper",
     )
+    inverse_ttc: float = param(
+        0.0, "s", "ours (the paper has no such term)", lo=0.0,
+        doc="weight of minus the largest inverse TTC against V1..V4, the per-step quantity of Eq. 30's metric "
+            "(R1 counts distance, not closing speed); 0 is the paper",
+    )
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ class StepResult:
     reward: np.ndarray  # [E] weighted total (Eq. 19) plus terminal penalty, scaled if reward.scale_output
     terminated: np.ndarray  # [E] bool
     truncated: np.ndarray  # [E] bool
-    terms: np.ndarray  # [E, 7] R1..R5, comfort and efficiency, unweighted, summed over the physics steps
+    terms: np.ndarray  # [E, 8] R1..R5 and our comfort, efficiency, inverse TTC, unweighted, summed over the physics steps
     penalty: np.ndarray  # [E] terminal penalty (raw units)
     total: np.ndarray  # [E] weighted total plus penalty, raw units
     ideal_lane: np.ndarray  # [E] n_0* at the end of the step
@@ -128,7 +128,7 @@ class Simulation:
         return self._assemble(s, lanes, target, block), lanes, roles, found, target, block
 
     def _reward_terms(self, lanes, roles, found, target, block) -> np.ndarray:
-        """R1..R5, comfort and efficiency [E, 7] at the current state."""
+        """R1..R5 and our comfort, efficiency and inverse TTC [E, 8] at the current state."""
         s, cfg = self.state, self.cfg
         x0, ego_lane = s.x[:, 0], lanes[:, 0]
         terms = np.empty((self.num_envs, len(rewards.TERM_NAMES)))
@@ -139,6 +139,7 @@ class Simulation:
         terms[:, 4] = rewards.lane_changing(s.vx[:, 0], ego_lane, target, cfg)
         terms[:, 5] = rewards.comfort(s.ax[:, 0], s.ay[:, 0])
         terms[:, 6] = rewards.efficiency(s.vy[:, 0], cfg)
+        terms[:, 7] = rewards.inverse_ttc(block, found, cfg)
         return terms
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:

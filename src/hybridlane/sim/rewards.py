@@ -13,7 +13,7 @@ from hybridlane.config import Config
 
 # R1..R5 of the paper, then our comfort and efficiency terms (weight 0 in the paper preset)
 TERM_NAMES = ("safety_vehicles", "safety_boundary", "car_following", "lane_keeping", "lane_changing", "comfort",
-              "efficiency")
+              "efficiency", "inverse_ttc")
 
 
 def bounded_log2(distance: np.ndarray, threshold: float, bound: float) -> np.ndarray:
@@ -91,7 +91,28 @@ def efficiency(vy0: np.ndarray, cfg: Config) -> np.ndarray:
     return np.minimum(vy0, v_f) / v_f
 
 
+def inverse_ttc(block: np.ndarray, found: np.ndarray, cfg: Config) -> np.ndarray:
+    """Ours, not the paper's: minus the largest inverse TTC (1/s) against the roles V1..V4.
+
+    The per-step quantity of Eq. 30's metric as experiments/metrics.py reads it (closing
+    speed over the centre gap; longitudinal within delta_1 laterally, lateral within
+    delta_2 longitudinally and with the bodies apart laterally), so that the reward asks
+    for what Table 4 measures: R1 counts distance only, never closing speed. Bounded by
+    1 / dt (a time to collision of one physics step). Weighted by
+    ``reward.weights.inverse_ttc`` (0 = the paper)."""
+    rc = cfg.reward
+    dx, dy, dvx, dvy = block[..., 0], block[..., 1], block[..., 2], block[..., 3]
+    adx, ady = np.abs(dx), np.abs(dy)
+    lon_closing = np.where(found & (adx < rc.delta_1), -np.sign(dy) * dvy, 0.0)
+    lat_closing = np.where(found & (ady < rc.delta_2) & (adx >= cfg.road.vehicle_width), -np.sign(dx) * dvx, 0.0)
+    cap = 1.0 / cfg.dynamics.dt
+    lon, lat = np.zeros_like(lon_closing), np.zeros_like(lat_closing)  # closing implies a gap > 0
+    np.divide(lon_closing, ady, out=lon, where=lon_closing > 0)
+    np.divide(lat_closing, adx, out=lat, where=lat_closing > 0)
+    return -np.minimum(np.maximum(lon, lat).max(axis=1), cap)
+
+
 def weight_vector(cfg: Config) -> np.ndarray:
     w = cfg.reward.weights
     return np.array([w.safety_vehicles, w.safety_boundary, w.car_following, w.lane_keeping, w.lane_changing,
-                     w.comfort, w.efficiency])
+                     w.comfort, w.efficiency, w.inverse_ttc])
