@@ -38,6 +38,11 @@ def test_report_has_the_agent_criteria(tiny_run):
     assert all(line.split(" | ")[1] in ("1", "3") and "/3" in line for line in rows)
 
 
+def test_report_gives_the_episodes_each_run_trained(tiny_run):
+    text = (tiny_run / "report.md").read_text()
+    assert "Training episodes per run" in text and "scenario 1: 2; scenario 3: 2" in text
+
+
 def test_table_has_a_row_per_scenario_and_controller(tiny_run):
     with open(tiny_run / "table4.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -75,6 +80,7 @@ def test_rerun_reuses_finished_runs(tiny_run, capsys):
         (["--seeds", "0"], "--seeds must be at least 1"),
         (["--jobs", "0"], "--jobs must be at least 1"),
         (["--paper-seeds", "0"], "--paper-seeds must be at least 1"),
+        (["--paper-episodes", "0"], "--paper-episodes must be at least 1"),
         (["--presets", "fast"], "unknown preset 'fast'"),
         (["--set", "reward.delta_9=1"], "unknown config key 'reward.delta_9'"),
     ],
@@ -112,3 +118,5 @@ def test_paper_seeds_sets_the_paper_preset_apart():
     plan = plan_from_args(parser.parse_args(["--seeds", "3", "--paper-seeds", "1"]))
     assert plan.seeds_for("default") == (0, 1, 2) and plan.seeds_for("paper") == (0,)
     assert plan_from_args(parser.parse_args(["--seeds", "2"])).seeds_for("paper") == (0, 1)
+    plan = plan_from_args(parser.parse_args(["--paper-episodes", "500"]))
+    assert plan.episodes_for("paper", 4) == 500 and plan.episodes_for("default", 4) is None  # None: the budget

@@ -175,9 +175,23 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         wall_times=wall,
         quick=plan.quick, quick_note=quick_note, paper_preset_confirmation=_paper_preset_text(rows), criteria=criteria,
         command=" ".join(["hybridlane", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("hybridlane") else None,
+        notes=[] if plan.pretrained else [_episodes_note(out, plan)],
     )
     (out / "reproduce.json").write_text(json.dumps({"wall_times": wall, "plan": _plan_dict(plan)}, indent=2))
     return {"rows": rows, "figures": figures, "animations": animations, "report": report}
+
+
+def _episodes_note(out: Path, plan: Plan) -> str:
+    """The training episodes each run actually did (its scalars.csv), for the report."""
+    lines = ["Training episodes per run (from each run's scalars.csv; the paper's budget is 2000, 3000 for "
+             "scenario 4):", ""]
+    for preset_name in plan.presets:
+        for algo in _algos(plan, preset_name):
+            done = {s: [_episodes_done(out / "runs" / f"s{s}-{algo}-{preset_name}-seed{seed}")
+                        for seed in plan.seeds_for(preset_name)] for s in plan.scenarios}
+            cells = "; ".join(f"scenario {s}: {', '.join(map(str, d))}" for s, d in done.items())
+            lines.append(f"- {label(algo, preset_name)} (seeds {', '.join(map(str, plan.seeds_for(preset_name)))}): {cells}")
+    return "\n".join(lines)
 
 
 def _train_job(job: tuple) -> None:
@@ -293,6 +307,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algos", nargs="+", default=None,
                    help="algorithms to train, pdqn and/or mpdqn (default: each preset's agent.algo)")
     p.add_argument("--episodes", type=int, default=None, help="training episodes per run (default: the budget)")
+    p.add_argument("--paper-episodes", type=int, default=None,
+                   help="training episodes of the paper preset's runs, if not --episodes")
     p.add_argument("--eval-episodes", type=int, default=None, help="perturbed evaluation episodes (default 100)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a config value of every run (repeatable)")
@@ -317,6 +333,8 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         raise UsageError(f"--paper-seeds must be at least 1, got {args.paper_seeds}")
     if args.episodes is not None and args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.paper_episodes is not None and args.paper_episodes < 1:
+        raise UsageError(f"--paper-episodes must be at least 1, got {args.paper_episodes}")
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     if args.eval_episodes is not None and args.eval_episodes < 1:
@@ -329,6 +347,8 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     train_episodes = QUICK_TRAIN_EPISODES if args.quick else None
     if args.episodes is not None:
         train_episodes = {p: {s: args.episodes for s in SCENARIOS} for p in PRESET_NAMES}
+    if args.paper_episodes is not None:
+        train_episodes = {**(train_episodes or {}), "paper": {s: args.paper_episodes for s in SCENARIOS}}
     eval_episodes = args.eval_episodes or (QUICK_EVAL_EPISODES if args.quick else 100)
     return Plan(scenarios=tuple(args.scenarios), presets=tuple(args.presets),
                 algos=tuple(args.algos) if args.algos else None,
