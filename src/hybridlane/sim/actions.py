@@ -28,9 +28,12 @@ PROJECTION_TOLERANCE = 1e-6  # m/s^2: a float32 action at a bound of Table 1 is 
 
 def project_action(k: np.ndarray, params: np.ndarray, low: np.ndarray, high: np.ndarray):
     """Clip each (a_x, a_y) [E, 2] into the range that its k [E] allows; returns (a, projected [E])."""
-    applied = np.minimum(np.maximum(params, low[k]), high[k])
-    projected = np.any(np.abs(applied - params) > PROJECTION_TOLERANCE, axis=-1)
-    return applied, projected
+    applied = np.maximum(params, low[k])
+    np.minimum(applied, high[k], out=applied)
+    moved = np.subtract(applied, params)
+    np.abs(moved, out=moved)
+    moved = np.greater(moved, PROJECTION_TOLERANCE)
+    return applied, moved[:, 0] | moved[:, 1]  # two columns: faster than any(axis=-1)
 
 
 def validate_action(k: np.ndarray, params: np.ndarray) -> None:

@@ -6,6 +6,11 @@ integrate (Eq. 3-5) -> lanes, neighbour roles and ideal lane (Eq. 7-8) and the
 neighbour block of the state (Eq. 2) -> rewards (Eq. 11-19) -> events (collision,
 boundary exit, end of section). The observation (Eq. 1, 6) is assembled once, at the
 end of the decision.
+
+Everything runs component-major (state.py): quantities are rows [N, E] or [4, E] over
+the environments, so every NumPy call works on long contiguous rows and reductions over
+vehicles or roles run along a leading axis. The fields of ``StepResult`` keep the
+environment-first shapes below (some are transposed views of component-major arrays).
 """
 
 from __future__ import annotations
@@ -15,15 +20,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hybridlane.config import Config
-from hybridlane.sim import events, rewards
+from hybridlane.sim import rewards
 from hybridlane.sim.actions import parameter_bounds, project_action
-from hybridlane.sim.kinematics import integrate, lane_index, speed_bounds
-from hybridlane.sim.neighbours import LEADER_V1, find_neighbours, ideal_lane, lane_centre
-from hybridlane.sim.observation import assemble, neighbour_block, normalisation_scale, road_block
+from hybridlane.sim.events import boundary_exit_rows, collision_rows, end_of_section_rows
+from hybridlane.sim.kinematics import integrate_rows, speed_bounds
+from hybridlane.sim.neighbours import ideal_lane_rows, role_keys, role_rows
+from hybridlane.sim.observation import (OBSERVATION_SIZE, assemble_rows, neighbour_rows, normalisation_scale,
+                                        road_rows, sentinel_table)
 from hybridlane.sim.scenarios import AccelerationProfile, Scenario, initial_state, perturbation_size
 from hybridlane.sim.state import TrafficState
 from hybridlane.sim.traffic import ScriptedTraffic
 
+NUM_TERMS = len(rewards.TERM_NAMES)
 
 
 @dataclass
@@ -34,11 +42,11 @@ class StepResult:
     reward: np.ndarray  # [E] weighted total (Eq. 19) plus terminal penalty, scaled if reward.scale_output
     terminated: np.ndarray  # [E] bool
     truncated: np.ndarray  # [E] bool
-    terms: np.ndarray  # [E, 7] R1..R5, comfort and efficiency, unweighted, summed over the physics steps
+    terms: np.ndarray  # [E, 7] R1..R5, comfort and efficiency, unweighted, summed over the physics steps (a view of [7, E])
     penalty: np.ndarray  # [E] terminal penalty (raw units)
     total: np.ndarray  # [E] weighted total plus penalty, raw units
     ideal_lane: np.ndarray  # [E] n_0* at the end of the step
-    roles: np.ndarray  # [E, 4] vehicle index of V1..V4, -1 where missing
+    roles: np.ndarray  # [E, 4] vehicle index of V1..V4, -1 where missing (a view of [4, E])
     collision: np.ndarray  # [E] bool
     boundary_exit: np.ndarray  # [E] bool
     end_of_section: np.ndarray  # [E] bool
@@ -47,6 +55,12 @@ class StepResult:
     applied: np.ndarray  # [E, 2] (a_x, a_y) after projection
     substeps: np.ndarray  # [E] physics steps simulated (fewer when the episode ended early)
     trajectory: dict[str, np.ndarray] = field(default_factory=dict)  # [n_sub, E, N] per key, if recorded
+
+
+class _Percept:
+    """What one look at the road gives: lanes [N, E], roles, ideal lane, and the rows of S1/S2."""
+
+    __slots__ = ("lanes", "found", "roles", "target", "near", "offset", "rows")
 
 
 class Simulation:
@@ -64,14 +78,45 @@ class Simulation:
         self._low, self._high = parameter_bounds(cfg.dynamics)
         self._speed_bounds = speed_bounds(cfg.dynamics)
         self._weights = rewards.weight_vector(cfg)
+        self._weighted = [(i, float(w)) for i, w in enumerate(self._weights) if w != 0.0]  # w = 0 adds nothing
         self._scale = normalisation_scale(cfg) if cfg.observation.normalize else None
         self._out_scale = cfg.reward.training_scale if cfg.reward.scale_output else 1.0
+        # constants of the hot path, read once here rather than from the config every step
+        road, dyn, rc = cfg.road, cfg.dynamics, cfg.reward
+        self._lane_width = road.lane_width
+        self._road_width = 2.0 * road.lane_width
+        self._half_width = 0.5 * road.vehicle_width
+        self._section_length = road.section_length
+        self._body = np.array([road.vehicle_width, road.vehicle_length])[:, None, None]
+        self._free_flow = road.free_flow_speed
+        self._centres = (np.arange(3) - 0.5) * road.lane_width  # Eq. 8, indexed by lane
+        self._sentinels = sentinel_table(cfg)
+        self._dt, self._decision_steps = dyn.dt, dyn.decision_steps
+        self._v_low = self._speed_bounds[0].reshape(2, 1, 1)
+        self._v_high = self._speed_bounds[1].reshape(2, 1, 1)
+        self._thresholds = np.array([rc.delta_1, rc.delta_2])[:, None, None]
+        self._delta_3, self._floor, self._bound = rc.delta_3, 2.0**rc.bound, rc.bound
+        self._tau, self._standstill = rc.tau, rc.standstill_distance
+        self._sign_form, self._r5_magnitude = rc.lane_changing_form == "sign", abs(rc.bound)
+        self._vx_max = dyn.lateral_speed_max
+        self._terminal_penalty = rc.terminal_penalty
+        self._time_limit = cfg.episode.max_time - 1e-9
+        self._section_terminates = cfg.episode.end_of_section == "terminated"
+        n = scenario.num_vehicles
+        self._keys = role_keys(n, num_envs)
+        self._tmp, self._tmp2 = np.empty((2, n, num_envs)), np.empty((2, n, num_envs))
+        self._scratch_terms = np.empty((NUM_TERMS, num_envs))
         self.state = initial_state(scenario, cfg, num_envs)
         self.profile = AccelerationProfile.from_uniforms(cfg, np.full((num_envs, AccelerationProfile.size(cfg)), 0.5))
-        self.obs = np.zeros((num_envs, 24), np.float32)  # [E, 24] after the last reset/step
-        self.lanes = np.ones((num_envs, scenario.num_vehicles), np.int64)  # [E, N] after the last reset/step
+        self.obs = np.zeros((num_envs, OBSERVATION_SIZE), np.float32)  # [E, 24] after the last reset/step
+        self._lanes = np.ones((n, num_envs), np.int64)  # [N, E] after the last reset/step
         self.ideal_lanes = np.ones(num_envs, np.int64)  # [E] n_0* after the last reset/step
         self.roles = np.full((num_envs, 4), -1, np.int64)  # [E, 4] V1..V4 after the last reset/step
+
+    @property
+    def lanes(self) -> np.ndarray:
+        """[E, N] lane of every vehicle after the last reset/step (a view)."""
+        return self._lanes.T
 
     @property
     def noise_size(self) -> int:
@@ -93,100 +138,115 @@ class Simulation:
         if not perturb.all():
             fresh.set_rows(np.flatnonzero(~perturb), initial_state(self.scenario, self.cfg, int((~perturb).sum())))
         profile = AccelerationProfile.from_uniforms(self.cfg, uniforms[:, n_pert:])
-        obs, lanes, roles, _, target, _ = self._observe(fresh)
+        p = self._perceive(fresh.data, self._keys if rows is None else role_keys(self.scenario.num_vehicles, m))
+        obs = assemble_rows(p.rows, self._scale)
         if rows is None:
             self.state, self.profile = fresh, profile
-            self.obs, self.lanes, self.ideal_lanes, self.roles = obs, lanes, target, roles
+            self.obs, self._lanes, self.ideal_lanes, self.roles = obs, p.lanes, p.target, p.roles.T
         else:
             self.state.set_rows(rows, fresh)
             self.profile.set_rows(rows, profile)
-            self.obs, self.lanes, self.ideal_lanes = self.obs.copy(), self.lanes.copy(), self.ideal_lanes.copy()
+            self.obs, self._lanes, self.ideal_lanes = self.obs.copy(), self._lanes.copy(), self.ideal_lanes.copy()
             self.roles = self.roles.copy()  # copies: the arrays the last step returned stay intact
-            self.obs[rows], self.lanes[rows], self.ideal_lanes[rows], self.roles[rows] = obs, lanes, target, roles
+            self.obs[rows], self._lanes[:, rows], self.ideal_lanes[rows], self.roles[rows] = (
+                obs, p.lanes, p.target, p.roles.T)
         return self.obs
 
-    def _perceive(self, s: TrafficState):
-        """Lanes, roles V1..V4, ideal lane and the neighbour block S1 of state ``s``."""
-        cfg = self.cfg
-        lanes = lane_index(s.x, cfg.road.lane_width)
-        roles, found = find_neighbours(s.y, lanes)
-        target = ideal_lane(lanes[:, 0], roles, found, s.vy, cfg.road.free_flow_speed)
-        block = neighbour_block(s.kinematics, lanes, roles, found, cfg)
-        return lanes, roles, found, target, block
+    def _perceive(self, data: np.ndarray, keys: np.ndarray) -> _Percept:
+        """Lanes (Eq. 5), roles V1..V4, ideal lane (Eq. 7) and the 24 rows of S1, S2 of ``data`` [6, N, E]."""
+        p = _Percept()
+        e = data.shape[2]
+        p.lanes = lanes = np.add(np.greater_equal(data[0], self._lane_width), 1)  # Eq. 5
+        delta = data[0:2, 1:] - data[0:2, :1]  # (x_i - x_0, y_i - y_0) [2, N-1, E]
+        dist = np.abs(delta)
+        p.near = dist < self._body  # for the collision test
+        flat, p.found, p.roles = role_rows(delta[1], dist[1], lanes[1:] != lanes[0], keys)
+        p.rows = rows = np.empty((OBSERVATION_SIZE, e))
+        neighbour_rows(data, lanes, flat, p.found, self._sentinels, rows[:20].reshape(4, 5, e).transpose(1, 0, 2))
+        leaders = np.where(p.found[0::2], data[3].take(flat[0::2]), self._free_flow)  # v_y of V1, V3
+        p.target = ideal_lane_rows(lanes[0], leaders[0], leaders[1])
+        p.offset = np.empty(e)
+        road_rows(data[0, 0], lanes[0], p.target, self._centres, rows[20:], p.offset, self._road_width)
+        return p
 
-    def _assemble(self, s: TrafficState, lanes, target, block) -> np.ndarray:
-        """The 24-value observation (Eq. 1) from S1 and the road block S2 (Eq. 6)."""
-        return assemble(block, road_block(s.x[:, 0], lanes[:, 0], target, self.cfg), self._scale)
-
-    def _observe(self, s: TrafficState):
-        lanes, roles, found, target, block = self._perceive(s)
-        return self._assemble(s, lanes, target, block), lanes, roles, found, target, block
-
-    def _reward_terms(self, lanes, roles, found, target, block) -> np.ndarray:
-        """R1..R5, comfort and efficiency [E, 7] at the current state."""
-        s, cfg = self.state, self.cfg
-        x0, ego_lane = s.x[:, 0], lanes[:, 0]
-        terms = np.empty((self.num_envs, len(rewards.TERM_NAMES)))
-        terms[:, 0] = rewards.safety_vehicles(block, found, cfg)
-        terms[:, 1] = rewards.safety_boundary(x0, cfg)
-        terms[:, 2] = rewards.car_following(np.abs(block[:, LEADER_V1, 1]), found[:, LEADER_V1], s.vy[:, 0], cfg)
-        terms[:, 3] = rewards.lane_keeping(x0, lane_centre(target, cfg.road.lane_width))
-        terms[:, 4] = rewards.lane_changing(s.vx[:, 0], ego_lane, target, cfg)
-        terms[:, 5] = rewards.comfort(s.ax[:, 0], s.ay[:, 0])
-        terms[:, 6] = rewards.efficiency(s.vy[:, 0], cfg)
-        return terms
+    def _reward_terms(self, data: np.ndarray, p: _Percept, out: np.ndarray) -> None:
+        """R1..R5, comfort and efficiency [7, E] at the current state into ``out``."""
+        e = data.shape[2]
+        dist = np.abs(p.rows[:20].reshape(4, 5, e)[:, :2].transpose(1, 0, 2))  # (|dx|, |dy|) [2, 4, E]
+        rewards.safety_vehicles_rows(dist, p.found, self._thresholds, self._floor, out=out[0])
+        rewards.safety_boundary_rows(p.rows[20:22], self._delta_3, self._floor, out=out[1])
+        rewards.car_following_rows(dist[1, 0], p.found[0], data[3, 0], self._tau, self._standstill,
+                                   self._free_flow, self._bound, out=out[2])
+        rewards.lane_keeping_rows(p.offset, out=out[3])
+        rewards.lane_changing_rows(data[2, 0], p.lanes[0], p.target, self._sign_form, self._r5_magnitude,
+                                   self._vx_max, out=out[4])
+        rewards.comfort_rows(data[4:6, 0], out=out[5])
+        rewards.efficiency_rows(data[3, 0], self._free_flow, out=out[6])
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""
-        cfg, e = self.cfg, self.num_envs
+        e = self.num_envs
         applied, projected = project_action(k, params, self._low, self._high)
-        terms = np.zeros((e, len(rewards.TERM_NAMES)))
-        alive = np.ones(e, bool)
+        terms = np.empty((NUM_TERMS, e))
+        alive = None
         all_alive = True
-        coll = bound = end = np.zeros(e, bool)
-        substeps = np.zeros(e, np.int64)
         history: list[tuple] = []
-        for _ in range(cfg.dynamics.decision_steps):
-            before = None if all_alive else self.state.copy()
-            accel = self.traffic(self.state, self.profile)
-            accel[:, 0] = applied
-            integrate(self.state, accel, cfg.dynamics, self._speed_bounds)
+        state = self.state
+        for i in range(self._decision_steps):
+            data, t = state.data, state.t
+            before = None if all_alive else (data.copy(), t.copy())
+            accel = self.traffic(state, self.profile)
+            accel[:, 0] = applied.T
+            integrate_rows(data, t, accel, self._dt, self._v_low, self._v_high, self._tmp, self._tmp2)
             if before is not None:  # ended environments stay frozen
-                self.state.assign(before, ~alive)
-            lanes, roles, found, target, block = self._perceive(self.state)
-            sub_terms = self._reward_terms(lanes, roles, found, target, block)
-            s = self.state
-            if all_alive:
-                terms += sub_terms
+                np.copyto(data, before[0], where=ended)
+                np.copyto(t, before[1], where=ended)
+            p = self._perceive(data, self._keys)
+            sub = terms if i == 0 else self._scratch_terms
+            self._reward_terms(data, p, sub)
+            if i == 0:
+                substeps = np.ones(e, np.int64)
+                coll = collision_rows(p.near)
+                bound = boundary_exit_rows(data[0, 0], self._half_width, self._road_width)
+                end = end_of_section_rows(data[1], self._section_length)
+            elif all_alive:
+                terms += sub
                 substeps += 1
-                coll = events.collision(s.x, s.y, cfg)
-                bound = events.boundary_exit(s.x[:, 0], cfg)
-                end = events.end_of_section(s.y, cfg)
+                coll = collision_rows(p.near)
+                bound = boundary_exit_rows(data[0, 0], self._half_width, self._road_width)
+                end = end_of_section_rows(data[1], self._section_length)
             else:
-                terms += np.where(alive[:, None], sub_terms, 0.0)
+                terms += np.where(alive, sub, 0.0)
                 substeps += alive
-                coll = coll | (alive & events.collision(s.x, s.y, cfg))
-                bound = bound | (alive & events.boundary_exit(s.x[:, 0], cfg))
-                end = end | (alive & events.end_of_section(s.y, cfg))
+                coll = coll | (alive & collision_rows(p.near))
+                bound = bound | (alive & boundary_exit_rows(data[0, 0], self._half_width, self._road_width))
+                end = end | (alive & end_of_section_rows(data[1], self._section_length))
             if record:
-                history.append((s.t.copy(), s.kinematics.copy(), s.accel, lanes))
-            alive = ~(coll | bound | end)
-            all_alive = bool(alive.all())
-            if not all_alive and not alive.any():
-                break
-        obs = self._assemble(self.state, lanes, target, block)
-        time_limit = self.state.t >= cfg.episode.max_time - 1e-9
-        if cfg.episode.end_of_section == "terminated":
-            terminated, truncated = coll | bound | end, ~(coll | bound | end) & time_limit
+                history.append((t.copy(), data.copy(), p.lanes))
+            failed = coll | bound
+            ended = failed | end
+            all_alive = not ended.any()
+            if not all_alive:
+                alive = ~ended
+                if ended.all():
+                    break
+        obs = assemble_rows(p.rows, self._scale)
+        time_limit = state.t >= self._time_limit
+        if self._section_terminates:
+            terminated = ended
+            truncated = ~ended & time_limit
         else:
-            terminated = coll | bound
-            truncated = ~terminated & (end | time_limit)
-        penalty = np.where(coll | bound, cfg.reward.terminal_penalty, 0.0)
-        total = terms @ self._weights + penalty
-        self.obs, self.lanes, self.ideal_lanes, self.roles = obs, lanes, target, roles
+            terminated = failed
+            truncated = ~failed & (end | time_limit)
+        penalty = np.where(failed, self._terminal_penalty, 0.0)
+        total = np.zeros(e)  # the weighted terms in a fixed order (BLAS would differ between E = 1 and E > 1)
+        for i, w in self._weighted:
+            total += terms[i] * w
+        total += penalty
+        self.obs, self._lanes, self.ideal_lanes, self.roles = obs, p.lanes, p.target, p.roles.T
         return StepResult(
             obs=obs, reward=total * self._out_scale, terminated=terminated, truncated=truncated,
-            terms=terms, penalty=penalty, total=total, ideal_lane=target, roles=roles,
+            terms=terms.T, penalty=penalty, total=total, ideal_lane=p.target, roles=p.roles.T,
             collision=coll, boundary_exit=bound, end_of_section=end, time_limit=time_limit & ~terminated,
             projected=projected, applied=applied, substeps=substeps,
             trajectory=_stack_history(history) if record else {},
@@ -196,8 +256,9 @@ class Simulation:
 def _stack_history(history: list[tuple]) -> dict[str, np.ndarray]:
     """Per-physics-step records as arrays [n_sub, E, N] (``t``: [n_sub, E])."""
     if len(history) == 1:
-        t, kin, accel, lanes = (a[None] for a in history[0])
+        t, data, lanes = (a[None] for a in history[0])
     else:
-        t, kin, accel, lanes = (np.stack(a) for a in zip(*history))
-    return {"t": t, "x": kin[..., 0], "y": kin[..., 1], "vx": kin[..., 2], "vy": kin[..., 3],
-            "ax": accel[..., 0], "ay": accel[..., 1], "lane": lanes}
+        t, data, lanes = (np.stack(a) for a in zip(*history))
+    data = data.transpose(0, 1, 3, 2)  # [n_sub, 6, E, N]
+    return {"t": t, "x": data[:, 0], "y": data[:, 1], "vx": data[:, 2], "vy": data[:, 3],
+            "ax": data[:, 4], "ay": data[:, 5], "lane": lanes.transpose(0, 2, 1)}

@@ -3,6 +3,10 @@
 V1 leads and V2 follows in the ego's current lane; V3 leads and V4 follows in the
 adjacent lane (with two lanes, the other one). A vehicle belongs to the lane of its
 centre; one level with the ego (dy = 0) counts as a follower (DECISIONS.md).
+
+The simulation works component-major (vehicles on a leading axis, environments
+last, see state.py): ``role_rows`` and ``ideal_lane_rows`` are its kernels;
+``find_neighbours`` and ``ideal_lane`` are the same computations on [E, ...] arrays.
 """
 
 from __future__ import annotations
@@ -13,8 +17,32 @@ ROLE_NAMES = ("V1", "V2", "V3", "V4")  # current-lane leader, follower; adjacent
 LEADER_V1, FOLLOWER_V2, LEADER_V3, FOLLOWER_V4 = range(4)
 MISSING = -1
 
+_ROLE_IDS = np.arange(4)[:, None, None]
 
-_ROLE_IDS = np.arange(4)[None, :, None]
+
+def role_keys(num_vehicles: int, num_envs: int) -> np.ndarray:
+    """[N-1, E]: the flat index ``i * E + e`` of vehicle i >= 1 of environment e in an [N, E] row."""
+    return (np.arange(1, num_vehicles)[:, None] * num_envs + np.arange(num_envs)[None, :]).astype(np.intp)
+
+
+def role_rows(rel: np.ndarray, gap: np.ndarray, other_lane: np.ndarray, keys: np.ndarray):
+    """The nearest vehicle of each role, component-major.
+
+    ``rel`` [N-1, E] is y_i - y_0 (> 0: ahead), ``gap`` its magnitude, ``other_lane`` [N-1, E]
+    whether vehicle i is in the other lane, ``keys`` from ``role_keys``. Returns
+    ``flat`` [4, E] (the flat [N, E] index of the role's vehicle; some real vehicle where
+    the role is missing), ``found`` [4, E] and ``roles`` [4, E] (vehicle index, ``MISSING``).
+    Ties go to the lowest vehicle index.
+    """
+    # role of every other vehicle: 0 V1, 1 V2 (same lane), 2 V3, 3 V4 (other lane); level counts as behind
+    role = np.less_equal(rel, 0.0)
+    role = np.add(role, np.multiply(other_lane, 2))
+    gaps = np.where(role == _ROLE_IDS, gap, np.inf)  # [4, N-1, E]
+    nearest = gaps.min(axis=1)  # [4, E]
+    found = nearest < np.inf
+    flat = np.where(gaps == nearest[:, None], keys, keys.size + keys.shape[1]).min(axis=1)
+    roles = np.where(found, flat // keys.shape[1], MISSING)
+    return flat, found, roles
 
 
 def find_neighbours(y: np.ndarray, lanes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -22,13 +50,15 @@ def find_neighbours(y: np.ndarray, lanes: np.ndarray) -> tuple[np.ndarray, np.nd
 
     ``y`` and ``lanes`` are [E, N] with the ego at index 0.
     """
-    rel = y[:, 1:] - y[:, :1]  # > 0: ahead of the ego
-    # role of every other vehicle: 0 V1, 1 V2 (same lane), 2 V3, 3 V4 (other lane); level counts as behind
-    role = 2 * (lanes[:, 1:] != lanes[:, :1]) + (rel <= 0)
-    gap = np.where(role[:, None, :] == _ROLE_IDS, np.abs(rel)[:, None, :], np.inf)  # [E, 4, N-1]
-    nearest = gap.argmin(axis=2)
-    found = gap.min(axis=2) < np.inf
-    return np.where(found, nearest + 1, MISSING), found
+    y, lanes = np.asarray(y, float).T, np.asarray(lanes).T
+    rel = y[1:] - y[:1]
+    _, found, roles = role_rows(rel, np.abs(rel), lanes[1:] != lanes[:1], role_keys(*y.shape))
+    return roles.T, found.T
+
+
+def ideal_lane_rows(ego_lane: np.ndarray, v1: np.ndarray, v3: np.ndarray) -> np.ndarray:
+    """Eq. 7 on the leaders' speeds (v_f where missing): the other lane when V3 is strictly faster."""
+    return np.where(v3 > v1, 3 - ego_lane, ego_lane)
 
 
 def ideal_lane(
@@ -41,7 +71,7 @@ def ideal_lane(
     rows = np.arange(vy.shape[0])[:, None]
     leader_roles = roles[:, LEADER_V1 :: LEADER_V3 - LEADER_V1]  # V1 and V3
     leaders = np.where(found[:, LEADER_V1 :: LEADER_V3 - LEADER_V1], vy[rows, leader_roles], free_flow_speed)
-    return np.where(leaders[:, 1] > leaders[:, 0], 3 - ego_lane, ego_lane)
+    return ideal_lane_rows(ego_lane, leaders[:, 0], leaders[:, 1])
 
 
 def lane_centre(lane: np.ndarray, lane_width: float) -> np.ndarray:

@@ -32,6 +32,34 @@ _LEADER_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])  # dy = y_0 - y_i is negative fo
 _ADJACENT = np.array([False, False, True, True])  # V3 and V4 are in the adjacent lane
 
 
+def sentinel_table(cfg: Config) -> np.ndarray:
+    """[5, 4, 3]: the sentinel (dx, dy, dvx, dvy, dn) of each role for an ego in lane 1 or 2 (last axis),
+    less the ego's own x (to add to dx) and v_x (to add to dvx). Column 0 is unused."""
+    ego_lane = np.arange(3.0)
+    role_lane = np.where(_ADJACENT[:, None], 3.0 - ego_lane, ego_lane)  # [4, 3]
+    table = np.zeros((5, 4, 3))
+    table[0] = -((role_lane - 0.5) * cfg.road.lane_width)
+    table[1] = (_LEADER_SIGN * cfg.observation.missing_gap)[:, None]
+    table[4] = ego_lane - role_lane
+    return table
+
+
+def neighbour_rows(data: np.ndarray, lanes: np.ndarray, flat: np.ndarray, found: np.ndarray,
+                   table: np.ndarray, out: np.ndarray) -> None:
+    """S1 component-major into ``out`` [5, 4, E] (feature, role, environment), sentinels where missing.
+
+    ``data`` is the state [6, N, E] (state.py), ``lanes`` [N, E], ``flat``/``found`` [4, E] from
+    ``neighbours.role_rows``, ``table`` from ``sentinel_table``.
+    """
+    n, e = lanes.shape
+    np.subtract(data[:4, 0, None], data.reshape(6, n * e)[:4].take(flat, axis=1), out=out[:4])
+    np.subtract(lanes[0], lanes.take(flat), out=out[4])
+    sentinel = table.take(lanes[0], axis=2)  # Sentinel: in the role's lane (own for V1/V2, other for V3/V4)
+    sentinel[0] += data[0, 0]
+    sentinel[2] += data[2, 0]
+    np.copyto(out, sentinel, where=~found)
+
+
 def neighbour_block(kinematics: np.ndarray, lanes: np.ndarray, roles: np.ndarray, found: np.ndarray,
                     cfg: Config) -> np.ndarray:
     """S1 as [E, 4, 5]: (dx, dy, dvx, dvy, dn) of each role, sentinels where missing.
@@ -39,36 +67,31 @@ def neighbour_block(kinematics: np.ndarray, lanes: np.ndarray, roles: np.ndarray
     ``kinematics`` is [E, N, 4] (x, y, vx, vy), ``lanes`` [E, N], ``roles``/``found`` [E, 4].
     """
     e, n = lanes.shape
-    flat = (np.arange(e)[:, None] * n + roles).ravel()  # a missing role (-1) reads a real row, replaced below
-    block = np.empty(roles.shape + (5,))
-    block[..., :4] = kinematics[:, :1, :] - kinematics.reshape(e * n, 4).take(flat, axis=0).reshape(e, 4, 4)
-    block[..., 4] = lanes[:, :1] - lanes.reshape(-1).take(flat).reshape(e, 4)
-    if found.all():
-        return block
-    # Sentinel: in the role's lane (own lane for V1/V2, the other for V3/V4).
-    ego_lane = lanes[:, :1].astype(float)
-    role_lane = np.where(_ADJACENT, 3.0 - ego_lane, ego_lane)  # [E, 4]
-    sentinel = np.empty_like(block)
-    sentinel[..., 0] = kinematics[:, :1, 0] - (role_lane - 0.5) * cfg.road.lane_width
-    sentinel[..., 1] = _LEADER_SIGN * cfg.observation.missing_gap
-    sentinel[..., 2] = kinematics[:, :1, 2]
-    sentinel[..., 3] = 0.0
-    sentinel[..., 4] = ego_lane - role_lane
-    missing = ~found
-    block[missing] = sentinel[missing]
-    return block
+    data = np.zeros((6, n, e))
+    data[:4] = np.asarray(kinematics, float).transpose(2, 1, 0)
+    flat = np.where(roles == -1, n - 1, roles).T * e + np.arange(e)  # a missing role reads a real row
+    out = np.empty((5, 4, e))
+    neighbour_rows(data, np.ascontiguousarray(np.asarray(lanes).T), flat, np.asarray(found).T,
+                   sentinel_table(cfg), out)
+    return out.transpose(2, 1, 0).copy()
+
+
+def road_rows(x0: np.ndarray, ego_lane: np.ndarray, target_lane: np.ndarray, centres: np.ndarray,
+              out: np.ndarray, offset: np.ndarray, road_width: float) -> None:
+    """S2 of Eq. 6 into ``out`` [4, E]; ``offset`` [E] receives x_0 - p_c* (Eq. 8; ``centres[n]``)."""
+    out[0] = x0
+    np.subtract(road_width, x0, out=out[1])
+    np.subtract(x0, centres.take(target_lane), out=offset)
+    np.abs(offset, out=out[2])
+    np.subtract(ego_lane, target_lane, out=out[3])
 
 
 def road_block(x0: np.ndarray, ego_lane: np.ndarray, target_lane: np.ndarray, cfg: Config) -> np.ndarray:
     """S2 as [E, 4]: (dp_r, dp_l, dp_c, dn_0) of Eq. 6."""
     width = cfg.road.lane_width
-    centre = (target_lane - 0.5) * width  # Eq. 8
-    road = np.empty((x0.shape[0], 4))
-    road[:, 0] = x0
-    road[:, 1] = 2.0 * width - x0
-    road[:, 2] = np.abs(x0 - centre)
-    road[:, 3] = ego_lane - target_lane
-    return road
+    out, offset = np.empty((4, x0.shape[0])), np.empty(x0.shape[0])
+    road_rows(x0, ego_lane, target_lane, (np.arange(3) - 0.5) * width, out, offset, 2.0 * width)
+    return out.T.copy()
 
 
 def normalisation_scale(cfg: Config) -> np.ndarray:
@@ -84,3 +107,10 @@ def assemble(block: np.ndarray, road: np.ndarray, scale: np.ndarray | None) -> n
     if scale is not None:
         obs = obs / scale
     return obs.astype(np.float32)
+
+
+def assemble_rows(rows: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
+    """The observations [E, 24] float32 (C order) from the component-major values ``rows`` [24, E]."""
+    if scale is not None:
+        rows = rows / scale[:, None]
+    return rows.T.astype(np.float32, order="C")

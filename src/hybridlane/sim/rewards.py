@@ -21,53 +21,106 @@ def bounded_log2(distance: np.ndarray, threshold: float, bound: float) -> np.nda
     return np.log2(np.maximum(distance / threshold, 2.0**bound))
 
 
+def safety_vehicles_rows(dist: np.ndarray, found: np.ndarray, thresholds: np.ndarray, floor: float,
+                         out: np.ndarray | None = None) -> np.ndarray:
+    """R1 component-major: ``dist`` [2, 4, E] the (|dx|, |dy|) of each role, ``found`` [4, E],
+    ``thresholds`` [2, 1, 1] = (delta_1, delta_2), ``floor`` = 2^R^b; the sum over roles [E]."""
+    logs = np.log2(np.maximum(dist / thresholds, floor))
+    near = dist < thresholds
+    risk = np.logical_and(near[0], near[1])
+    risk &= found
+    return np.add.reduce(logs[1] + logs[0], axis=0, where=risk, out=out)
+
+
 def safety_vehicles(block: np.ndarray, found: np.ndarray, cfg: Config) -> np.ndarray:
     """R1 (Eq. 11-12): sum over the roles within delta_1 laterally *and* delta_2 longitudinally."""
     rc = cfg.reward
-    adx, ady = np.abs(block[..., 0]), np.abs(block[..., 1])
-    risk = found & (ady < rc.delta_2) & (adx < rc.delta_1)
-    per_role = bounded_log2(ady, rc.delta_2, rc.bound) + bounded_log2(adx, rc.delta_1, rc.bound)
-    return np.where(risk, per_role, 0.0).sum(axis=1)
+    dist = np.abs(np.asarray(block)[..., :2]).transpose(2, 1, 0)
+    return safety_vehicles_rows(dist, np.asarray(found).T, np.array([rc.delta_1, rc.delta_2])[:, None, None],
+                                2.0**rc.bound)
+
+
+def safety_boundary_rows(edges: np.ndarray, delta_3: float, floor: float, out: np.ndarray | None = None):
+    """R2 component-major: ``edges`` [2, E] = (x_0, 2L - x_0), the distances to the upper and lower edge."""
+    logs = np.log2(np.maximum(edges / delta_3, floor))
+    near = edges < delta_3
+    if out is None:
+        out = np.empty(edges.shape[1:])
+    out.fill(0.0)
+    np.copyto(out, logs[0], where=near[0])
+    np.copyto(out, logs[1], where=near[1])  # the lower edge first, as in Eq. 13
+    return out
 
 
 def safety_boundary(x0: np.ndarray, cfg: Config) -> np.ndarray:
     """R2 (Eq. 13): the ego's centre within delta_3 of the lower (right) or upper (left) edge."""
     rc = cfg.reward
-    lower, upper = 2.0 * cfg.road.lane_width - x0, x0
-    return np.where(
-        lower < rc.delta_3, bounded_log2(lower, rc.delta_3, rc.bound),
-        np.where(upper < rc.delta_3, bounded_log2(upper, rc.delta_3, rc.bound), 0.0),
-    )
+    edges = np.stack((x0, 2.0 * cfg.road.lane_width - x0))
+    return safety_boundary_rows(edges, rc.delta_3, 2.0**rc.bound)
 
 
 def desired_speed(gap: np.ndarray, has_leader: np.ndarray, cfg: Config) -> np.ndarray:
     """Eq. 15-16: v_f beyond the headway d = tau v_f + d_s (or with no leader), else max(0, (gap - d_s) / tau)."""
     rc, v_f = cfg.reward, cfg.road.free_flow_speed
-    headway = rc.tau * v_f + rc.standstill_distance
-    following = np.maximum(0.0, (gap - rc.standstill_distance) / rc.tau)
-    return np.where(has_leader & (gap < headway), following, v_f)
+    return desired_speed_rows(gap, has_leader, rc.tau, rc.standstill_distance, v_f)
+
+
+def desired_speed_rows(gap, has_leader, tau: float, standstill: float, v_f: float) -> np.ndarray:
+    headway = tau * v_f + standstill
+    following = np.maximum(0.0, (gap - standstill) / tau)
+    close = gap < headway
+    close &= has_leader
+    return np.where(close, following, v_f)
+
+
+def car_following_rows(gap, has_leader, vy0, tau: float, standstill: float, v_f: float, bound: float,
+                       out: np.ndarray | None = None) -> np.ndarray:
+    """R3 of Eq. 14 with the constants unpacked (see ``car_following``)."""
+    err = desired_speed_rows(gap, has_leader, tau, standstill, v_f)
+    err -= vy0
+    np.square(err, out=err)
+    np.negative(err, out=err)
+    return np.maximum(bound, err, out=out)
 
 
 def car_following(gap: np.ndarray, has_leader: np.ndarray, vy0: np.ndarray, cfg: Config) -> np.ndarray:
     """R3 (Eq. 14): max(R^b, -(v* - v_y0)^2), the gap to the current leader V1 centre to centre."""
-    return np.maximum(cfg.reward.bound, -((desired_speed(gap, has_leader, cfg) - vy0) ** 2))
+    rc = cfg.reward
+    return car_following_rows(gap, has_leader, vy0, rc.tau, rc.standstill_distance, cfg.road.free_flow_speed,
+                              rc.bound)
 
 
 def lane_keeping(x0: np.ndarray, ideal_centre: np.ndarray) -> np.ndarray:
     """R4 (Eq. 17): -(x_0 - p_c*)^2."""
-    return -((x0 - ideal_centre) ** 2)
+    return lane_keeping_rows(x0 - ideal_centre)
+
+
+def lane_keeping_rows(offset: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """R4 from the offset x_0 - p_c*."""
+    out = np.square(offset, out=out)
+    return np.negative(out, out=out)
 
 
 def lane_changing(vx0: np.ndarray, ego_lane: np.ndarray, target_lane: np.ndarray, cfg: Config) -> np.ndarray:
     """R5 (Eq. 18, read with the text's sign): reward lateral motion towards the ideal lane.
 
     ``sign``:  +|R^b| towards it, -|R^b| away from it, 0 in it or with no lateral speed.
-    ``speed``: |R^b| v_x (n* - n_0) / v_x,max, proportional to the speed towards it.
+    ``speed``: |R^b| v_x (n* - n0) / v_x,max, proportional to the speed towards it.
     """
+    return lane_changing_rows(vx0, ego_lane, target_lane, cfg.reward.lane_changing_form == "sign",
+                              abs(cfg.reward.bound), cfg.dynamics.lateral_speed_max)
+
+
+def lane_changing_rows(vx0, ego_lane, target_lane, sign: bool, magnitude: float, vx_max: float,
+                       out: np.ndarray | None = None) -> np.ndarray:
+    """R5 with the constants unpacked (see ``lane_changing``)."""
     towards = vx0 * (target_lane - ego_lane)
-    if cfg.reward.lane_changing_form == "sign":
-        return abs(cfg.reward.bound) * np.sign(towards)
-    return abs(cfg.reward.bound) * np.clip(towards / cfg.dynamics.lateral_speed_max, -1.0, 1.0)
+    if sign:
+        np.sign(towards, out=towards)
+    else:
+        towards /= vx_max
+        np.clip(towards, -1.0, 1.0, out=towards)
+    return np.multiply(magnitude, towards, out=out)
 
 
 def comfort(ax0: np.ndarray, ay0: np.ndarray) -> np.ndarray:
@@ -75,6 +128,13 @@ def comfort(ax0: np.ndarray, ay0: np.ndarray) -> np.ndarray:
     per-step quantity of the comfort metric (Eq. 29), which the paper evaluates but whose
     reward never asks for it. Weighted by ``reward.weights.comfort`` (0 = the paper)."""
     return -(ax0 * ax0 + ay0 * ay0)
+
+
+def comfort_rows(accel0: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The comfort term from the ego's (a_x, a_y) [2, E]."""
+    sq = np.square(accel0)
+    out = np.add(sq[0], sq[1], out=out)
+    return np.negative(out, out=out)
 
 
 def efficiency(vy0: np.ndarray, cfg: Config) -> np.ndarray:
@@ -87,8 +147,13 @@ def efficiency(vy0: np.ndarray, cfg: Config) -> np.ndarray:
     governs the speed above it. Once settled behind a leader the ego's speed is the
     leader's whatever the gap, so the settled time gap is still R3's.
     Weighted by ``reward.weights.efficiency`` (0 = the paper)."""
-    v_f = cfg.road.free_flow_speed
-    return np.minimum(vy0, v_f) / v_f
+    return efficiency_rows(vy0, cfg.road.free_flow_speed)
+
+
+def efficiency_rows(vy0: np.ndarray, v_f: float, out: np.ndarray | None = None) -> np.ndarray:
+    """The efficiency term with v_f unpacked (see ``efficiency``)."""
+    out = np.minimum(vy0, v_f, out=out)
+    return np.divide(out, v_f, out=out)
 
 
 def weight_vector(cfg: Config) -> np.ndarray:
