@@ -17,7 +17,7 @@ ROLE_NAMES = ("V1", "V2", "V3", "V4")  # current-lane leader, follower; adjacent
 LEADER_V1, FOLLOWER_V2, LEADER_V3, FOLLOWER_V4 = range(4)
 MISSING = -1
 
-_ROLE_IDS = np.arange(4)[:, None, None]
+_ROLE_OFFSETS = np.where(np.eye(4, dtype=bool), 0.0, np.inf)  # [role row, vehicle's role]
 
 
 def role_keys(num_vehicles: int, num_envs: int) -> np.ndarray:
@@ -35,13 +35,20 @@ def role_rows(rel: np.ndarray, gap: np.ndarray, other_lane: np.ndarray, keys: np
     Ties go to the lowest vehicle index.
     """
     # role of every other vehicle: 0 V1, 1 V2 (same lane), 2 V3, 3 V4 (other lane); level counts as behind
-    role = np.less_equal(rel, 0.0)
-    role = np.add(role, np.multiply(other_lane, 2))
-    gaps = np.where(role == _ROLE_IDS, gap, np.inf)  # [4, N-1, E]
+    role = np.left_shift(other_lane.view(np.uint8), 1)
+    role |= np.less_equal(rel, 0.0).view(np.uint8)
+    # the gap in its own role's row, inf in the other three (a table look-up: branch-free, unlike np.where)
+    gaps = _ROLE_OFFSETS.take(role, axis=1)  # [4, N-1, E]
+    gaps += gap
     nearest = gaps.min(axis=1)  # [4, E]
     found = nearest < np.inf
-    flat = np.where(gaps == nearest[:, None], keys, keys.size + keys.shape[1]).min(axis=1)
-    roles = np.where(found, flat // keys.shape[1], MISSING)
+    # first vehicle at the minimum: its key, the keys of the others pushed beyond every key
+    others = np.not_equal(gaps, nearest[:, None])
+    flat = np.multiply(others, keys.size + keys.shape[1])
+    flat += keys
+    flat = flat.min(axis=1)
+    roles = np.floor_divide(flat, keys.shape[1])
+    np.copyto(roles, MISSING, where=~found)
     return flat, found, roles
 
 

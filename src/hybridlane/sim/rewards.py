@@ -25,11 +25,13 @@ def safety_vehicles_rows(dist: np.ndarray, found: np.ndarray, thresholds: np.nda
                          out: np.ndarray | None = None) -> np.ndarray:
     """R1 component-major: ``dist`` [2, 4, E] the (|dx|, |dy|) of each role, ``found`` [4, E],
     ``thresholds`` [2, 1, 1] = (delta_1, delta_2), ``floor`` = 2^R^b; the sum over roles [E]."""
-    logs = np.log2(np.maximum(dist / thresholds, floor))
     near = dist < thresholds
     risk = np.logical_and(near[0], near[1])
     risk &= found
-    return np.add.reduce(logs[1] + logs[0], axis=0, where=risk, out=out)
+    ratio = np.divide(dist, thresholds)
+    np.maximum(ratio, floor, out=ratio)
+    np.log2(ratio, out=ratio, where=risk)  # only where it counts (elsewhere ratio is left as is, unused)
+    return np.add.reduce(np.add(ratio[1], ratio[0]), axis=0, where=risk, out=out)
 
 
 def safety_vehicles(block: np.ndarray, found: np.ndarray, cfg: Config) -> np.ndarray:
