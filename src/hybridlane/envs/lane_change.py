@@ -105,23 +105,23 @@ class LaneChangeEnv(gym.Env):
         if not (0 <= k[0] < NUM_DECISIONS and math.isfinite(params[0, 0]) and math.isfinite(params[0, 1])):
             validate_action(k, params)  # raises with the message
         r = self.sim.step(k, params, record=True)
-        self._ideal_lane = int(r.ideal_lane[0])
+        self._ideal_lane = r.ideal_lane.item()  # .item(): one call per Python scalar, no indexing
         info = {
-            "time": float(self.sim.state.t[0]),
+            "time": self.sim.state.t.item(),
             "ideal_lane": self._ideal_lane,
             "neighbours": dict(zip(ROLE_NAMES, r.roles[0].tolist())),
             "reward_terms": dict(zip(TERM_NAMES, r.terms[0].tolist())),
-            "terminal_penalty": float(r.penalty[0]),
-            "reward_total": float(r.total[0]),
-            "collision": bool(r.collision[0]),
-            "boundary_exit": bool(r.boundary_exit[0]),
-            "end_of_section": bool(r.end_of_section[0]),
-            "time_limit": bool(r.time_limit[0]),
-            "action_projected": bool(r.projected[0]),
+            "terminal_penalty": r.penalty.item(),
+            "reward_total": r.total.item(),
+            "collision": r.collision.item(),
+            "boundary_exit": r.boundary_exit.item(),
+            "end_of_section": r.end_of_section.item(),
+            "time_limit": r.time_limit.item(),
+            "action_projected": r.projected.item(),
             "applied_action": r.applied[0],
             "vehicles": {key: v[:, 0] for key, v in r.trajectory.items()},
         }
-        return r.obs[0], float(r.reward[0]), bool(r.terminated[0]), bool(r.truncated[0]), info
+        return r.obs[0], r.reward.item(), r.terminated.item(), r.truncated.item(), info
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -78,7 +78,9 @@ class Simulation:
         self._low, self._high = parameter_bounds(cfg.dynamics)
         self._speed_bounds = speed_bounds(cfg.dynamics)
         self._weights = rewards.weight_vector(cfg)
-        self._weighted = [(i, float(w)) for i, w in enumerate(self._weights) if w != 0.0]  # w = 0 adds nothing
+        nonzero = np.flatnonzero(self._weights)  # a weight of 0 adds nothing
+        self._weighted_rows = nonzero if nonzero.size else np.array([0])
+        self._weight_column = self._weights[self._weighted_rows, None]
         self._scale = normalisation_scale(cfg) if cfg.observation.normalize else None
         self._out_scale = cfg.reward.training_scale if cfg.reward.scale_output else 1.0
         # constants of the hot path, read once here rather than from the config every step
@@ -106,6 +108,7 @@ class Simulation:
         self._keys = role_keys(n, num_envs)
         self._tmp, self._tmp2 = np.empty((2, n, num_envs)), np.empty((2, n, num_envs))
         self._scratch_terms = np.empty((NUM_TERMS, num_envs))
+        self._ones = np.ones(num_envs, np.int64)
         self.state = initial_state(scenario, cfg, num_envs)
         self.profile = AccelerationProfile.from_uniforms(cfg, np.full((num_envs, AccelerationProfile.size(cfg)), 0.5))
         self.obs = np.zeros((num_envs, OBSERVATION_SIZE), np.float32)  # [E, 24] after the last reset/step
@@ -205,7 +208,7 @@ class Simulation:
             sub = terms if i == 0 else self._scratch_terms
             self._reward_terms(data, p, sub)
             if i == 0:
-                substeps = np.ones(e, np.int64)
+                substeps = self._ones.copy()
                 coll = collision_rows(p.near)
                 bound = boundary_exit_rows(data[0, 0], self._half_width, self._road_width)
                 end = end_of_section_rows(data[1], self._section_length)
@@ -225,10 +228,10 @@ class Simulation:
                 history.append((t.copy(), data.copy(), p.lanes))
             failed = coll | bound
             ended = failed | end
-            all_alive = not ended.any()
+            all_alive = not np.logical_or.reduce(ended)
             if not all_alive:
                 alive = ~ended
-                if ended.all():
+                if np.logical_and.reduce(ended):
                     break
         obs = assemble_rows(p.rows, self._scale)
         time_limit = state.t >= self._time_limit
@@ -238,10 +241,12 @@ class Simulation:
         else:
             terminated = failed
             truncated = ~failed & (end | time_limit)
-        penalty = np.where(failed, self._terminal_penalty, 0.0)
-        total = np.zeros(e)  # the weighted terms in a fixed order (BLAS would differ between E = 1 and E > 1)
-        for i, w in self._weighted:
-            total += terms[i] * w
+        penalty = np.multiply(failed, self._terminal_penalty)
+        # the weighted terms summed in a fixed order, so that every E gives the same bits (BLAS would not)
+        weighted = np.multiply(terms.take(self._weighted_rows, axis=0), self._weight_column)
+        total = weighted[0].copy()
+        for row in weighted[1:]:
+            total += row
         total += penalty
         self.obs, self._lanes, self.ideal_lanes, self.roles = obs, p.lanes, p.target, p.roles.T
         return StepResult(

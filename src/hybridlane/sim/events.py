@@ -13,7 +13,7 @@ from hybridlane.config import Config
 
 def collision_rows(near: np.ndarray) -> np.ndarray:
     """``near`` [2, N-1, E]: |x_i - x_0| < width and |y_i - y_0| < length; any vehicle overlapping [E]."""
-    return np.logical_and(near[0], near[1]).any(axis=0)
+    return np.logical_or.reduce(np.logical_and(near[0], near[1]), axis=0)
 
 
 def collision(x: np.ndarray, y: np.ndarray, cfg: Config) -> np.ndarray:
@@ -38,7 +38,7 @@ def boundary_exit(x0: np.ndarray, cfg: Config) -> np.ndarray:
 
 def end_of_section_rows(y: np.ndarray, section_length: float) -> np.ndarray:
     """Any vehicle's centre has reached the end of the section [E]; ``y`` is [N, E]."""
-    return np.greater_equal(y, section_length).any(axis=0)
+    return np.logical_or.reduce(np.greater_equal(y, section_length), axis=0)
 
 
 def end_of_section(y: np.ndarray, cfg: Config) -> np.ndarray:

@@ -40,13 +40,13 @@ def role_rows(rel: np.ndarray, gap: np.ndarray, other_lane: np.ndarray, keys: np
     # the gap in its own role's row, inf in the other three (a table look-up: branch-free, unlike np.where)
     gaps = _ROLE_OFFSETS.take(role, axis=1)  # [4, N-1, E]
     gaps += gap
-    nearest = gaps.min(axis=1)  # [4, E]
+    nearest = np.minimum.reduce(gaps, axis=1)  # [4, E] (the ufunc: no Python-level wrapper)
     found = nearest < np.inf
     # first vehicle at the minimum: its key, the keys of the others pushed beyond every key
     others = np.not_equal(gaps, nearest[:, None])
     flat = np.multiply(others, keys.size + keys.shape[1])
     flat += keys
-    flat = flat.min(axis=1)
+    flat = np.minimum.reduce(flat, axis=1)
     roles = np.floor_divide(flat, keys.shape[1])
     np.copyto(roles, MISSING, where=~found)
     return flat, found, roles
