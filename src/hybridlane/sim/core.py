@@ -109,6 +109,7 @@ class Simulation:
         self._tmp, self._tmp2 = np.empty((2, n, num_envs)), np.empty((2, n, num_envs))
         self._scratch_terms = np.empty((NUM_TERMS, num_envs))
         self._ones = np.ones(num_envs, np.int64)
+        self._start = None  # see _unperturbed_start
         self.state = initial_state(scenario, cfg, num_envs)
         self.profile = AccelerationProfile.from_uniforms(cfg, np.full((num_envs, AccelerationProfile.size(cfg)), 0.5))
         self.obs = np.zeros((num_envs, OBSERVATION_SIZE), np.float32)  # [E, 24] after the last reset/step
@@ -137,6 +138,14 @@ class Simulation:
         m = self.num_envs if rows is None else rows.size
         perturb = np.broadcast_to(np.asarray(perturb, bool), (m,))
         n_pert = perturbation_size(self.scenario)
+        if rows is not None and not perturb.any():  # the scenario's own start: copied from a cache, not recomputed
+            self.profile.set_rows(rows, AccelerationProfile.from_uniforms(self.cfg, uniforms[:, n_pert:]))
+            start, obs, lanes, target, roles = self._unperturbed_start()
+            self.state.set_rows(rows, start)
+            self.obs, self._lanes, self.ideal_lanes = self.obs.copy(), self._lanes.copy(), self.ideal_lanes.copy()
+            self.roles = self.roles.copy()  # copies: the arrays the last step returned stay intact
+            self.obs[rows], self._lanes[:, rows], self.ideal_lanes[rows], self.roles[rows] = obs, lanes, target, roles
+            return self.obs
         fresh = initial_state(self.scenario, self.cfg, m, uniforms[:, :n_pert])
         if not perturb.all():
             fresh.set_rows(np.flatnonzero(~perturb), initial_state(self.scenario, self.cfg, int((~perturb).sum())))
@@ -154,6 +163,14 @@ class Simulation:
             self.obs[rows], self._lanes[:, rows], self.ideal_lanes[rows], self.roles[rows] = (
                 obs, p.lanes, p.target, p.roles.T)
         return self.obs
+
+    def _unperturbed_start(self):
+        """The unperturbed initial state of one environment and what is perceived there (computed once)."""
+        if self._start is None:
+            start = initial_state(self.scenario, self.cfg, 1)
+            p = self._perceive(start.data, role_keys(self.scenario.num_vehicles, 1))
+            self._start = (start, assemble_rows(p.rows, self._scale), p.lanes, p.target, p.roles.T)
+        return self._start
 
     def _perceive(self, data: np.ndarray, keys: np.ndarray) -> _Percept:
         """Lanes (Eq. 5), roles V1..V4, ideal lane (Eq. 7) and the 24 rows of S1, S2 of ``data`` [6, N, E]."""
