@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_env.py                 # about 30 s in all
     .venv/bin/python benchmarks/bench_env.py --seconds 1 --sizes 1 64
     .venv/bin/python benchmarks/bench_env.py --profile 5000 --presets paper   # where the time goes
+    .venv/bin/python benchmarks/bench_env.py --cpu-time      # per second of CPU time, on a loaded machine
 
 What it measures (scenario 2, random actions, episode resets included):
 
@@ -41,6 +42,9 @@ TARGET_VECTOR_SIZE = 4096
 ACTION_BLOCK = 8192  # random single-env actions drawn in advance and cycled
 
 
+CLOCK = time.perf_counter  # --cpu-time: time.process_time (this process's CPU time, less disturbed by load)
+
+
 def _best_rate(run_chunk, seconds: float, repeats: int = 3) -> float:
     """Best over ``repeats`` of (units done / wall time), each repeat lasting ~seconds/repeats.
 
@@ -49,10 +53,10 @@ def _best_rate(run_chunk, seconds: float, repeats: int = 3) -> float:
     best = 0.0
     per_repeat = seconds / repeats
     for _ in range(repeats):
-        done, start = 0, time.perf_counter()
+        done, start = 0, CLOCK()
         while True:
             done += run_chunk()
-            elapsed = time.perf_counter() - start
+            elapsed = CLOCK() - start
             if elapsed >= per_repeat:
                 break
         best = max(best, done / elapsed)
@@ -175,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096], help="vector env sizes")
     parser.add_argument("--presets", nargs="+", default=["paper", "default"], choices=["paper", "default"])
     parser.add_argument("--no-highway", action="store_true", help="skip highway-env even if installed")
+    parser.add_argument("--cpu-time", action="store_true",
+                        help="rate per second of this process's CPU time rather than wall time (a loaded machine)")
     parser.add_argument("--profile", type=int, metavar="STEPS", default=0,
                         help="instead of timing, cProfile STEPS single-env steps of each preset")
     args = parser.parse_args(argv)
@@ -183,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from hybridlane.config import preset as get_preset
 
+    global CLOCK
+    if args.cpu_time:
+        CLOCK = time.process_time
+
     if args.profile:
         for name in args.presets:
             profile_single(name, args.profile)
@@ -190,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
 
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     print(f"hybridlane environment benchmark: scenario {SCENARIO}, random actions, resets included, "
-          f"best of 3 repeats of {args.seconds / 3:.2f} s")
+          f"best of 3 repeats of {args.seconds / 3:.2f} s of {'CPU' if args.cpu_time else 'wall'} time")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (figures are lower under load); "
           f"Python {platform.python_version()}, NumPy {np.__version__}")
