@@ -58,6 +58,11 @@ class RewardWeights:
         doc="weight of min(v_y0, v_f) / v_f, the ego's speed as a fraction of free flow (R3 does not value "
             "speed behind a slow leader); 0 is the paper",
     )
+    inverse_ttc: float = param(
+        0.0, "s", "ours (the paper has no such term)", lo=0.0,
+        doc="weight of minus the largest inverse TTC against V1..V4, the per-step quantity of Eq. 30's metric "
+            "(R1 counts distance, not closing speed); 0 is the paper",
+    )
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,11 @@ class RewardConfig:
     lane_changing_form: str = param(
         "sign", "", "DECISIONS.md (Eq. 18 read with the text's sign)", choices=("sign", "speed"),
         doc="sign: +-|R^b| by the direction of v_x; speed: |R^b| v_x / v_x,max towards the ideal lane",
+    )
+    ideal_lane_tie: str = param(
+        "current", "", "DECISIONS.md (Eq. 7: else the current lane)", choices=("current", "previous"),
+        doc="when neither lane's leader is strictly faster, the ideal lane is the ego's current lane (Eq. 7) or "
+            "the previous ideal lane (so braking or drifting across the line never makes a lane ideal)",
     )
     terminal_penalty: float = param(
         0.0, "", "ours (DECISIONS.md trial)", hi=0.0,

@@ -483,12 +483,20 @@ the manoeuvre the paper shows. Three things combine:
   becomes lane 2's leader at V1's speed, Eq. 7 then makes the current lane ideal, and
   the lane-keeping penalty vanishes without any lane change.
 
+- **Nothing pays for overtaking, and R5 pays for creeping.** R3's desired speed is
+  gap-based behind a close leader, so following a slow car scores as well as driving
+  free; and R5 as a constant +-20 pays for any lateral speed towards the ideal lane,
+  however small, so weaving back and forth across the line collects it again and again.
+  Scenario 3's two lane changes need both fixed.
+
 So a P-DQN trained on the `paper` preset learns to brake, to linger, or to leave the
 road, rather than to pass V2 and change lane. The `default` preset changes only what
-the paper leaves open or what the trial showed it must (a decision held over several
+the paper leaves open or what measurements showed it must: a decision held over several
 physics steps, a horizon that spans a lane change, a one-off penalty for a crash or a
-road exit); with such changes the trial's agent learned the paper's order in
-scenario 1: pass V2, then change lane. docs/departures.md gives the evidence for each.
+road exit (the trial's agent then learned the paper's order in scenario 1: pass V2, then
+change lane), and, for scenarios 2-4, a small reward for speed, R5 proportional to the
+lateral speed, and ties of Eq. 7 keeping the ideal lane. docs/departures.md gives the
+evidence for each.
 """
 
 DIFFERENCES_TEXT = """\
@@ -609,6 +617,7 @@ def report_markdown(
     environment: Mapping[str, str] | None = None,
     notes: Sequence[str] = (),
     title: str = REPORT_TITLE,
+    criteria: Sequence[Mapping[str, Any]] | None = None,
 ) -> str:
     """The report as markdown (``write_report`` documents the arguments)."""
     out_dir = Path(out_dir)
@@ -640,6 +649,14 @@ def report_markdown(
                          f"{_yes_no(c['max_inverse_ttc_lower'], c['max_inverse_ttc_separated'])} | "
                          f"{'yes' if c['agent_safe'] else 'no'} |")
         lines.append("")
+
+    if criteria:
+        from hybridlane.experiments.criteria import criteria_table
+
+        lines += ["## Agent criteria (issue 4)", "",
+                  "Episodes that pass each criterion of the agent issue, out of the unperturbed and perturbed "
+                  "evaluation episodes (bold: not every episode passes; experiments/criteria.py defines them).", "",
+                  criteria_table(criteria), ""]
 
     lines += ["## Why the `paper` preset behaves as it does", "", PAPER_PRESET_EXPLANATION.strip(), ""]
     default_cfg = (configs or {}).get("default")
@@ -718,7 +735,9 @@ def write_report(out_dir: str | Path, *, html_too: bool = True, **report_args: A
     - ``paper_preset_confirmation``: our runs' confirmation of the ``paper`` preset's
       behaviour, in plain words; None leaves a marked placeholder (``PLACEHOLDER``);
     - ``command`` (shown verbatim), ``environment`` (default: ``environment_info()``),
-      ``notes`` (paragraphs added after the figures), ``title``.
+      ``notes`` (paragraphs added after the figures), ``title``;
+    - ``criteria``: ``criteria.check_criteria`` results, each with its ``controller``: the
+      table "Agent criteria (issue 4)".
 
     Paths in the report are relative to ``out_dir``.
     """

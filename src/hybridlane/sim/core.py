@@ -42,7 +42,7 @@ class StepResult:
     reward: np.ndarray  # [E] weighted total (Eq. 19) plus terminal penalty, scaled if reward.scale_output
     terminated: np.ndarray  # [E] bool
     truncated: np.ndarray  # [E] bool
-    terms: np.ndarray  # [E, 7] R1..R5, comfort and efficiency, unweighted, summed over the physics steps (a view of [7, E])
+    terms: np.ndarray  # [E, 8] R1..R5 and our comfort, efficiency, inverse TTC, unweighted, summed over the physics steps (a view of [8, E])
     penalty: np.ndarray  # [E] terminal penalty (raw units)
     total: np.ndarray  # [E] weighted total plus penalty, raw units
     ideal_lane: np.ndarray  # [E] n_0* at the end of the step
@@ -88,6 +88,9 @@ class Simulation:
         self._lane_width = road.lane_width
         self._road_width = 2.0 * road.lane_width
         self._half_width = 0.5 * road.vehicle_width
+        self._vehicle_width = road.vehicle_width
+        self._ttc_cap = 1.0 / dyn.dt
+        self._tie_previous = rc.ideal_lane_tie != "current"
         self._section_length = road.section_length
         self._body = np.array([road.vehicle_width, road.vehicle_length])[:, None, None]
         self._free_flow = road.free_flow_speed
@@ -172,8 +175,11 @@ class Simulation:
             self._start = (start, assemble_rows(p.rows, self._scale), p.lanes, p.target, p.roles.T)
         return self._start
 
-    def _perceive(self, data: np.ndarray, keys: np.ndarray) -> _Percept:
-        """Lanes (Eq. 5), roles V1..V4, ideal lane (Eq. 7) and the 24 rows of S1, S2 of ``data`` [6, N, E]."""
+    def _perceive(self, data: np.ndarray, keys: np.ndarray, previous: np.ndarray | None = None) -> _Percept:
+        """Lanes (Eq. 5), roles V1..V4, ideal lane (Eq. 7) and the 24 rows of S1, S2 of ``data`` [6, N, E].
+
+        ``previous`` is the ideal lane a step before (None at a reset); it settles ties of Eq. 7
+        when ``reward.ideal_lane_tie`` is ``"previous"``."""
         p = _Percept()
         e = data.shape[2]
         p.lanes = lanes = np.add(np.greater_equal(data[0], self._lane_width), 1)  # Eq. 5
@@ -184,15 +190,16 @@ class Simulation:
         p.rows = rows = np.empty((OBSERVATION_SIZE, e))
         neighbour_rows(data, lanes, flat, p.found, self._sentinels, rows[:20].reshape(4, 5, e).transpose(1, 0, 2))
         leaders = np.where(p.found[0::2], data[3].take(flat[0::2]), self._free_flow)  # v_y of V1, V3
-        p.target = ideal_lane_rows(lanes[0], leaders[0], leaders[1])
+        p.target = ideal_lane_rows(lanes[0], leaders[0], leaders[1], previous if self._tie_previous else None)
         p.offset = np.empty(e)
         road_rows(data[0, 0], lanes[0], p.target, self._centres, rows[20:], p.offset, self._road_width)
         return p
 
     def _reward_terms(self, data: np.ndarray, p: _Percept, out: np.ndarray) -> None:
-        """R1..R5, comfort and efficiency [7, E] at the current state into ``out``."""
+        """R1..R5 and our comfort, efficiency and inverse TTC [8, E] at the current state into ``out``."""
         e = data.shape[2]
-        dist = np.abs(p.rows[:20].reshape(4, 5, e)[:, :2].transpose(1, 0, 2))  # (|dx|, |dy|) [2, 4, E]
+        block = p.rows[:20].reshape(4, 5, e).transpose(1, 0, 2)  # [5, 4, E]
+        dist = np.abs(block[:2])  # (|dx|, |dy|) [2, 4, E]
         rewards.safety_vehicles_rows(dist, p.found, self._thresholds, self._floor, out=out[0])
         rewards.safety_boundary_rows(p.rows[20:22], self._delta_3, self._floor, out=out[1])
         rewards.car_following_rows(dist[1, 0], p.found[0], data[3, 0], self._tau, self._standstill,
@@ -202,6 +209,8 @@ class Simulation:
                                    self._vx_max, out=out[4])
         rewards.comfort_rows(data[4:6, 0], out=out[5])
         rewards.efficiency_rows(data[3, 0], self._free_flow, out=out[6])
+        rewards.inverse_ttc_rows(block, dist, p.found, self._thresholds[0, 0, 0], self._thresholds[1, 0, 0],
+                                 self._vehicle_width, self._ttc_cap, out=out[7])
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""
@@ -212,6 +221,7 @@ class Simulation:
         all_alive = True
         history: list[tuple] = []
         state = self.state
+        target = self.ideal_lanes
         for i in range(self._decision_steps):
             data, t = state.data, state.t
             before = None if all_alive else (data.copy(), t.copy())
@@ -221,7 +231,8 @@ class Simulation:
             if before is not None:  # ended environments stay frozen
                 np.copyto(data, before[0], where=ended)
                 np.copyto(t, before[1], where=ended)
-            p = self._perceive(data, self._keys)
+            p = self._perceive(data, self._keys, target)
+            target = p.target
             sub = terms if i == 0 else self._scratch_terms
             self._reward_terms(data, p, sub)
             if i == 0:
@@ -242,7 +253,7 @@ class Simulation:
                 bound = bound | (alive & boundary_exit_rows(data[0, 0], self._half_width, self._road_width))
                 end = end | (alive & end_of_section_rows(data[1], self._section_length))
             if record:
-                history.append((t.copy(), data.copy(), p.lanes))
+                history.append((t.copy(), data.copy(), p.lanes, p.target))
             failed = coll | bound
             ended = failed | end
             all_alive = not np.logical_or.reduce(ended)
@@ -276,11 +287,11 @@ class Simulation:
 
 
 def _stack_history(history: list[tuple]) -> dict[str, np.ndarray]:
-    """Per-physics-step records as arrays [n_sub, E, N] (``t``: [n_sub, E])."""
+    """Per-physics-step records as arrays [n_sub, E, N] (``t`` and ``ideal_lane``: [n_sub, E])."""
     if len(history) == 1:
-        t, data, lanes = (a[None] for a in history[0])
+        t, data, lanes, ideal = (a[None] for a in history[0])
     else:
-        t, data, lanes = (np.stack(a) for a in zip(*history))
+        t, data, lanes, ideal = (np.stack(a) for a in zip(*history))
     data = data.transpose(0, 1, 3, 2)  # [n_sub, 6, E, N]
     return {"t": t, "x": data[:, 0], "y": data[:, 1], "vx": data[:, 2], "vy": data[:, 3],
-            "ax": data[:, 4], "ay": data[:, 5], "lane": lanes.transpose(0, 2, 1)}
+            "ax": data[:, 4], "ay": data[:, 5], "lane": lanes.transpose(0, 2, 1), "ideal_lane": ideal}

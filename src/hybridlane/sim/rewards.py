@@ -13,7 +13,7 @@ from hybridlane.config import Config
 
 # R1..R5 of the paper, then our comfort and efficiency terms (weight 0 in the paper preset)
 TERM_NAMES = ("safety_vehicles", "safety_boundary", "car_following", "lane_keeping", "lane_changing", "comfort",
-              "efficiency")
+              "efficiency", "inverse_ttc")
 
 
 def bounded_log2(distance: np.ndarray, threshold: float, bound: float) -> np.ndarray:
@@ -158,7 +158,38 @@ def efficiency_rows(vy0: np.ndarray, v_f: float, out: np.ndarray | None = None) 
     return np.divide(out, v_f, out=out)
 
 
+def inverse_ttc(block: np.ndarray, found: np.ndarray, cfg: Config) -> np.ndarray:
+    """Ours, not the paper's: minus the largest inverse TTC (1/s) against the roles V1..V4.
+
+    The per-step quantity of Eq. 30's metric as experiments/metrics.py reads it (closing
+    speed over the centre gap; longitudinal within delta_1 laterally, lateral within
+    delta_2 longitudinally and with the bodies apart laterally), so that the reward asks
+    for what Table 4 measures: R1 counts distance only, never closing speed. Bounded by
+    1 / dt (a time to collision of one physics step). Weighted by
+    ``reward.weights.inverse_ttc`` (0 = the paper)."""
+    rc = cfg.reward
+    rows = np.asarray(block, float).transpose(2, 1, 0)  # [5, 4, E]
+    return inverse_ttc_rows(rows, np.abs(rows[:2]), np.asarray(found).T, rc.delta_1, rc.delta_2,
+                            cfg.road.vehicle_width, 1.0 / cfg.dynamics.dt)
+
+
+def inverse_ttc_rows(block: np.ndarray, dist: np.ndarray, found: np.ndarray, delta_1: float, delta_2: float,
+                     vehicle_width: float, cap: float, out: np.ndarray | None = None) -> np.ndarray:
+    """The inverse-TTC term component-major: ``block`` [5, 4, E] (dx, dy, dvx, dvy, dn per role),
+    ``dist`` [2, 4, E] its (|dx|, |dy|), ``found`` [4, E]; the maximum over roles [E]."""
+    dx, dy, dvx, dvy = block[0], block[1], block[2], block[3]
+    adx, ady = dist[0], dist[1]
+    lon_closing = np.where(found & (adx < delta_1), -np.sign(dy) * dvy, 0.0)
+    lat_closing = np.where(found & (ady < delta_2) & (adx >= vehicle_width), -np.sign(dx) * dvx, 0.0)
+    lon, lat = np.zeros_like(lon_closing), np.zeros_like(lat_closing)  # closing implies a gap > 0
+    np.divide(lon_closing, ady, out=lon, where=lon_closing > 0)
+    np.divide(lat_closing, adx, out=lat, where=lat_closing > 0)
+    np.maximum(lon, lat, out=lon)
+    worst = np.minimum(np.maximum.reduce(lon, axis=0), cap, out=out)
+    return np.negative(worst, out=worst)
+
+
 def weight_vector(cfg: Config) -> np.ndarray:
     w = cfg.reward.weights
     return np.array([w.safety_vehicles, w.safety_boundary, w.car_following, w.lane_keeping, w.lane_changing,
-                     w.comfort, w.efficiency])
+                     w.comfort, w.efficiency, w.inverse_ttc])
