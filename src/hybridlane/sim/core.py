@@ -200,7 +200,8 @@ class Simulation:
         e = data.shape[2]
         block = p.rows[:20].reshape(4, 5, e).transpose(1, 0, 2)  # [5, 4, E]
         dist = np.abs(block[:2])  # (|dx|, |dy|) [2, 4, E]
-        rewards.safety_vehicles_rows(dist, p.found, self._thresholds, self._floor, out=out[0])
+        near = dist < self._thresholds  # (|dx| < delta_1, |dy| < delta_2), shared by R1 and the inverse TTC
+        rewards.safety_vehicles_rows(dist, p.found, self._thresholds, self._floor, out=out[0], near=near)
         rewards.safety_boundary_rows(p.rows[20:22], self._delta_3, self._floor, out=out[1])
         rewards.car_following_rows(dist[1, 0], p.found[0], data[3, 0], self._tau, self._standstill,
                                    self._free_flow, self._bound, out=out[2])
@@ -210,7 +211,7 @@ class Simulation:
         rewards.comfort_rows(data[4:6, 0], out=out[5])
         rewards.efficiency_rows(data[3, 0], self._free_flow, out=out[6])
         rewards.inverse_ttc_rows(block, dist, p.found, self._thresholds[0, 0, 0], self._thresholds[1, 0, 0],
-                                 self._vehicle_width, self._ttc_cap, out=out[7])
+                                 self._vehicle_width, self._ttc_cap, out=out[7], near=near)
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""

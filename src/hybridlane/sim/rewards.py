@@ -22,10 +22,12 @@ def bounded_log2(distance: np.ndarray, threshold: float, bound: float) -> np.nda
 
 
 def safety_vehicles_rows(dist: np.ndarray, found: np.ndarray, thresholds: np.ndarray, floor: float,
-                         out: np.ndarray | None = None) -> np.ndarray:
+                         out: np.ndarray | None = None, near: np.ndarray | None = None) -> np.ndarray:
     """R1 component-major: ``dist`` [2, 4, E] the (|dx|, |dy|) of each role, ``found`` [4, E],
-    ``thresholds`` [2, 1, 1] = (delta_1, delta_2), ``floor`` = 2^R^b; the sum over roles [E]."""
-    near = dist < thresholds
+    ``thresholds`` [2, 1, 1] = (delta_1, delta_2), ``floor`` = 2^R^b; the sum over roles [E].
+    ``near`` is ``dist < thresholds`` if the caller has it."""
+    if near is None:
+        near = dist < thresholds
     risk = np.logical_and(near[0], near[1])
     risk &= found
     ratio = np.divide(dist, thresholds)
@@ -174,18 +176,24 @@ def inverse_ttc(block: np.ndarray, found: np.ndarray, cfg: Config) -> np.ndarray
 
 
 def inverse_ttc_rows(block: np.ndarray, dist: np.ndarray, found: np.ndarray, delta_1: float, delta_2: float,
-                     vehicle_width: float, cap: float, out: np.ndarray | None = None) -> np.ndarray:
+                     vehicle_width: float, cap: float, out: np.ndarray | None = None,
+                     near: np.ndarray | None = None) -> np.ndarray:
     """The inverse-TTC term component-major: ``block`` [5, 4, E] (dx, dy, dvx, dvy, dn per role),
-    ``dist`` [2, 4, E] its (|dx|, |dy|), ``found`` [4, E]; the maximum over roles [E]."""
-    dx, dy, dvx, dvy = block[0], block[1], block[2], block[3]
-    adx, ady = dist[0], dist[1]
-    lon_closing = np.where(found & (adx < delta_1), -np.sign(dy) * dvy, 0.0)
-    lat_closing = np.where(found & (ady < delta_2) & (adx >= vehicle_width), -np.sign(dx) * dvx, 0.0)
-    lon, lat = np.zeros_like(lon_closing), np.zeros_like(lat_closing)  # closing implies a gap > 0
-    np.divide(lon_closing, ady, out=lon, where=lon_closing > 0)
-    np.divide(lat_closing, adx, out=lat, where=lat_closing > 0)
-    np.maximum(lon, lat, out=lon)
-    worst = np.minimum(np.maximum.reduce(lon, axis=0), cap, out=out)
+    ``dist`` [2, 4, E] its (|dx|, |dy|), ``found`` [4, E]; the maximum over roles [E].
+    ``near`` [2, 4, E] is (|dx| < delta_1, |dy| < delta_2) if the caller has it."""
+    if near is None:
+        near = dist < np.array([delta_1, delta_2])[:, None, None]
+    # closing speeds, lateral (-sign(dx) dvx) and longitudinal (-sign(dy) dvy), [2, 4, E]
+    closing = np.sign(block[:2])
+    closing *= block[2:4]
+    np.negative(closing, out=closing)
+    lateral = near[1] & found  # within delta_2 longitudinally and with the bodies apart laterally
+    lateral &= dist[0] >= vehicle_width
+    closing[0] *= lateral
+    closing[1] *= near[0] & found  # within delta_1 laterally; a masked speed becomes +-0, not closing
+    rate = np.zeros_like(closing)  # closing implies a gap > 0
+    np.divide(closing, dist, out=rate, where=closing > 0)
+    worst = np.minimum(np.maximum.reduce(rate.reshape(-1, rate.shape[-1]), axis=0), cap, out=out)
     return np.negative(worst, out=worst)
 
 
