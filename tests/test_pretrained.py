@@ -66,7 +66,7 @@ def test_no_lingering_and_never_alongside_v2(results, name):
 
 @pytest.mark.parametrize("name", SHIPPED)
 @pytest.mark.xfail(strict=True, reason="the shipped policies drive harder than MOBIL+IDM (docs/agent.md): "
-                   "the reward has no comfort term in the default preset")
+                   "even with the comfort term they accelerate and change lane faster, closing on V1 and V2")
 def test_lower_comfort_and_inverse_ttc_than_mobil(results, name):
     comparison = results[int(name[1:])]["criteria"]["comparison"]
     assert comparison["holds"], comparison
