@@ -455,7 +455,8 @@ def _git_commit() -> str | None:
 # --------------------------------------------------------------------------- report text
 
 FIGURE_CAPTIONS: dict[str, str] = {
-    "fig5": "Fig. 5: smoothed training return per scenario (band: spread across seeds).",
+    "fig5": "Fig. 5: smoothed training return per scenario (band: spread across seeds; each preset in its own "
+            "reward, so the presets' curves do not compare).",
     "fig6": "Fig. 6: space-time trajectories, longitudinal position against time for every vehicle; "
             "circles and dotted lines mark the ego's lane changes.",
     "fig7": "Fig. 7: top-down snapshots of scenario 3 around the ego's lane changes.",
