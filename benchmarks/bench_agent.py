@@ -40,7 +40,9 @@ def main() -> int:
     ap.add_argument("--skip-train", action="store_true")
     args = ap.parse_args()
     if args.threads == 1:
-        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+        from hybridlane.experiments.train import ONE_XLA_THREAD  # imports no JAX
+
+        os.environ.setdefault("XLA_FLAGS", ONE_XLA_THREAD)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     import dataclasses

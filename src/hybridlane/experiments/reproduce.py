@@ -113,7 +113,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         for i, (scenario, algo, preset_name, seed) in enumerate(jobs, 1):
             cfg = _config(preset_name, plan.overrides)
             configs[label(algo, preset_name)] = cfg
-            run_dir = out / "runs" / f"s{scenario}-{algo}-{preset_name}-seed{seed}"
+            run_dir = _run_dir(out, scenario, algo, preset_name, seed)
             episodes = plan.episodes_for(preset_name, scenario) or episode_budget(cfg, scenario)
             what = f"scenario {scenario}, {algo}, preset {preset_name}, seed {seed}"
             policies[(label(algo, preset_name), scenario, seed)] = str(run_dir)
@@ -183,11 +183,11 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
 
 def _episodes_note(out: Path, plan: Plan) -> str:
     """The training episodes each run actually did (its scalars.csv), for the report."""
-    lines = ["Training episodes per run (from each run's scalars.csv; the paper's budget is 2000, 3000 for "
-             "scenario 4):", ""]
+    lines = [("Training episodes per run (from each run's scalars.csv; the paper's budget is 2000, 3000 for "
+              "scenario 4):"), ""]
     for preset_name in plan.presets:
         for algo in _algos(plan, preset_name):
-            done = {s: [_episodes_done(out / "runs" / f"s{s}-{algo}-{preset_name}-seed{seed}")
+            done = {s: [_episodes_done(_run_dir(out, s, algo, preset_name, seed))
                         for seed in plan.seeds_for(preset_name)] for s in plan.scenarios}
             cells = "; ".join(f"scenario {s}: {', '.join(map(str, d))}" for s, d in done.items())
             lines.append(f"- {label(algo, preset_name)} (seeds {', '.join(map(str, plan.seeds_for(preset_name)))}): {cells}")
@@ -196,8 +196,9 @@ def _episodes_note(out: Path, plan: Plan) -> str:
 
 def _train_job(job: tuple) -> None:
     """One training run in a worker process (``--jobs``); XLA on one thread, no progress bar."""
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
-    from hybridlane.experiments.train import train
+    from hybridlane.experiments.train import prepare_jax, train
+
+    prepare_jax()
 
     cfg, scenario, algo, seed, run_dir, episodes, resume = job
     train(cfg, scenario, algo, seed, Path(run_dir), episodes=episodes, resume=resume, progress=False)
@@ -246,6 +247,11 @@ def _config(preset_name: str, overrides: tuple[str, ...]) -> Config:
     return with_overrides(preset(preset_name), overrides) if overrides else preset(preset_name)
 
 
+def _run_dir(out: Path, scenario: int, algo: str, preset_name: str, seed: int) -> Path:
+    """Where a reproduction keeps one training run."""
+    return out / "runs" / f"s{scenario}-{algo}-{preset_name}-seed{seed}"
+
+
 def _episodes_done(run_dir: Path) -> int:
     """Episodes a run directory's scalars.csv records (0 when there is none)."""
     path = run_dir / "scalars.csv"
@@ -261,7 +267,7 @@ def _training_curves(out: Path, plan: Plan) -> dict[int, dict[str, list[Path]]]:
     for scenario in plan.scenarios:
         for preset_name in plan.presets:
             for algo in _algos(plan, preset_name):
-                paths = [out / "runs" / f"s{scenario}-{algo}-{preset_name}-seed{seed}" / "scalars.csv"
+                paths = [_run_dir(out, scenario, algo, preset_name, seed) / "scalars.csv"
                          for seed in plan.seeds_for(preset_name)]
                 paths = [p for p in paths if p.exists()]
                 if paths:

@@ -49,7 +49,8 @@ EXPECTED_LANES: dict[int, tuple[int, ...]] = {1: (2,), 2: (2,), 3: (2, 1), 4: (2
 V2_INDEX = 2  # Table 3's V2 (lane 2, level with the ego at t = 0) in every scenario
 # Config fields that may differ between a run and its resumption (they do not change the learning).
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every"}
-SCALAR_TERMS = ("safety_vehicles", "safety_boundary", "car_following", "lane_keeping", "lane_changing")
+# One intra-op XLA thread: the networks are small and the machine's cores are shared.
+ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
 # ---------------------------------------------------------------------------
@@ -465,12 +466,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def run(args: argparse.Namespace) -> int:
-    # One intra-op thread: the networks are small and the machine's cores are shared.
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+def prepare_jax() -> None:
+    """Before JAX is first imported: one XLA thread (``ONE_XLA_THREAD``) and the compilation cache."""
+    os.environ.setdefault("XLA_FLAGS", ONE_XLA_THREAD)
     from hybridlane.agents import enable_compilation_cache
 
     enable_compilation_cache()
+
+
+def run(args: argparse.Namespace) -> int:
+    prepare_jax()
     if args.episodes is not None and args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
     if args.seed < 0:

@@ -11,7 +11,7 @@ import numpy as np
 
 from hybridlane.config import Config
 
-# R1..R5 of the paper, then our comfort and efficiency terms (weight 0 in the paper preset)
+# R1..R5 of the paper, then our comfort, efficiency and inverse-TTC terms (weight 0 in the paper preset)
 TERM_NAMES = ("safety_vehicles", "safety_boundary", "car_following", "lane_keeping", "lane_changing", "comfort",
               "efficiency", "inverse_ttc")
 
