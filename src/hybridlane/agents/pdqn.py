@@ -72,6 +72,24 @@ class Actor(nn.Module):
         return jnp.tanh(u).reshape(s.shape[:-1] + (NUM_DECISIONS, PARAM_DIM))
 
 
+class JoinedDense(nn.Module):
+    """The critic's first dense layer on [encoded state, parameters], as ``nn.Dense`` (same parameters).
+
+    With passes (``x`` [..., P, 6], MP-DQN) the state's share ``h W_h`` is computed once and
+    added to each pass's ``x W_x``, rather than running the layer on P copies of the state."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, h: jax.Array, x: jax.Array) -> jax.Array:
+        width = h.shape[-1]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (width + x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        if x.ndim == h.ndim:
+            return jnp.concatenate([h, x], -1) @ kernel + bias
+        return (h @ kernel[:width])[..., None, :] + x @ kernel[width:] + bias
+
+
 class Critic(nn.Module):
     """Q(s, k, x; theta) for k = 0, 1, 2, given the parameters of every k scaled to [-1, 1]."""
 
@@ -81,10 +99,15 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, s: jax.Array, x: jax.Array) -> jax.Array:
-        h = jnp.concatenate([Encoder(self.features)(s), x.reshape(x.shape[:-2] + (NUM_DECISIONS * PARAM_DIM,))], -1)
-        for _ in range(self.layers):
-            h = nn.relu(nn.Dense(self.hidden)(h))
-        return nn.Dense(NUM_DECISIONS)(h)
+        """``x`` [..., 3, 2]; or [..., P, 3, 2] for P passes over one ``s`` (MP-DQN), giving [..., P, 3].
+
+        The passes differ only in the parameters, which join after the encoder: the encoder
+        and the state's share of the first layer run once per state, not once per pass."""
+        x = x.reshape(x.shape[:-2] + (NUM_DECISIONS * PARAM_DIM,))
+        h = nn.relu(JoinedDense(self.hidden, name="Dense_0")(Encoder(self.features)(s), x))
+        for i in range(1, self.layers):
+            h = nn.relu(nn.Dense(self.hidden, name=f"Dense_{i}")(h))
+        return nn.Dense(NUM_DECISIONS, name=f"Dense_{self.layers}")(h)
 
 
 class TrainState(NamedTuple):
@@ -153,9 +176,17 @@ class PDQN:
         # MP-DQN: pass k sees only x_k (rows of the identity mask the others), keep Q_k of pass k.
         eye = jnp.eye(NUM_DECISIONS, dtype=x.dtype)
         x_passes = x[..., None, :, :] * eye[:, :, None]  # [..., pass, k, 2]
-        s_passes = jnp.broadcast_to(s[..., None, :], s.shape[:-1] + (NUM_DECISIONS, s.shape[-1]))
-        q_passes = self.critic_net.apply(critic_params, s_passes, x_passes)  # [..., pass, k]
+        q_passes = self.critic_net.apply(critic_params, s, x_passes)  # [..., pass, k]
         return jnp.diagonal(q_passes, axis1=-2, axis2=-1)
+
+    def q_taken(self, critic_params, obs: jax.Array, x: jax.Array, k: jax.Array) -> jax.Array:
+        """Q(s, k, x_k; theta) of the taken ``k`` [...] only: for MP-DQN the one pass that sees x_k."""
+        if not self.multipass:
+            q = self.q_values(critic_params, obs, x)
+        else:  # the pass of k alone: the other passes' Q would be thrown away
+            x_pass = (x / self.bound) * jax.nn.one_hot(k, NUM_DECISIONS, dtype=x.dtype)[..., :, None]
+            q = self.critic_net.apply(critic_params, obs / self.obs_scale, x_pass[..., None, :, :])[..., 0, :]
+        return jnp.take_along_axis(q, k[..., None], axis=-1)[..., 0]
 
     # -- losses ----------------------------------------------------------------
     def target(self, state: TrainState, batch: dict) -> jax.Array:
@@ -171,8 +202,7 @@ class PDQN:
     def critic_loss(self, critic_params, state: TrainState, batch: dict) -> jax.Array:
         """Eq. 26: L(theta) = (Q(s, k, x; theta) - y)^2, averaged over the batch."""
         y = jax.lax.stop_gradient(self.target(state, batch))
-        q = self.q_values(critic_params, batch["obs"], batch["params"])  # [B, 3]
-        q_taken = jnp.take_along_axis(q, batch["k"][:, None], axis=1)[:, 0]
+        q_taken = self.q_taken(critic_params, batch["obs"], batch["params"], batch["k"])  # [B]
         return jnp.mean((q_taken - y) ** 2)
 
     def actor_loss(self, actor_params, critic_params, obs: jax.Array) -> jax.Array:
