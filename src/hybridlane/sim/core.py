@@ -11,6 +11,10 @@ Everything runs component-major (state.py): quantities are rows [N, E] or [4, E]
 the environments, so every NumPy call works on long contiguous rows and reductions over
 vehicles or roles run along a leading axis. The fields of ``StepResult`` keep the
 environment-first shapes below (some are transposed views of component-major arrays).
+
+That NumPy code is the reference implementation. With the built-in scripted traffic,
+``Simulation`` runs the same step as one numba-compiled kernel instead (sim/fused.py),
+with bit-identical results and without NumPy's per-call cost; ``backend`` chooses.
 """
 
 from __future__ import annotations
@@ -32,6 +36,16 @@ from hybridlane.sim.state import TrafficState
 from hybridlane.sim.traffic import ScriptedTraffic
 
 NUM_TERMS = len(rewards.TERM_NAMES)
+BACKENDS = ("auto", "numba", "numpy")
+
+
+def _fused_module():
+    """sim/fused.py, or None where numba cannot be imported."""
+    try:
+        from hybridlane.sim import fused
+    except ImportError:
+        return None
+    return fused
 
 
 @dataclass
@@ -68,13 +82,28 @@ class Simulation:
 
     ``reset`` and ``step`` work on arrays; the Gymnasium environments wrap this class.
     ``traffic`` supplies the surrounding vehicles' accelerations (see traffic.py).
+    ``backend``: ``"numba"`` runs each decision step as one compiled kernel (sim/fused.py;
+    the built-in ``ScriptedTraffic`` only), ``"numpy"`` the reference NumPy kernels, with
+    bit-identical results; ``"auto"`` is numba where numba imports and the traffic is the
+    built-in one, else NumPy. ``self.backend`` says which runs.
     """
 
-    def __init__(self, cfg: Config, scenario: Scenario, num_envs: int = 1, traffic=None):
+    def __init__(self, cfg: Config, scenario: Scenario, num_envs: int = 1, traffic=None, backend: str = "auto"):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
         self.cfg = cfg
         self.scenario = scenario
         self.num_envs = num_envs
         self.traffic = traffic if traffic is not None else ScriptedTraffic(scenario)
+        scripted = type(self.traffic) is ScriptedTraffic
+        if backend == "numba" and not scripted:
+            raise ValueError("backend='numba' runs the built-in ScriptedTraffic only; "
+                             "use backend='numpy' (or 'auto') with a traffic callable")
+        fused = _fused_module() if backend != "numpy" and scripted else None
+        if backend == "numba" and fused is None:
+            raise ImportError("backend='numba' needs numba (pip install numba), which cannot be imported")
+        self._fused = fused
+        self.backend = "numpy" if fused is None else "numba"
         self._low, self._high = parameter_bounds(cfg.dynamics)
         self._speed_bounds = speed_bounds(cfg.dynamics)
         self._weights = rewards.weight_vector(cfg)
@@ -119,6 +148,15 @@ class Simulation:
         self._lanes = np.ones((n, num_envs), np.int64)  # [N, E] after the last reset/step
         self.ideal_lanes = np.ones(num_envs, np.int64)  # [E] n_0* after the last reset/step
         self.roles = np.full((num_envs, 4), -1, np.int64)  # [E, 4] V1..V4 after the last reset/step
+        if fused is not None:  # the kernel's constants, scratch and the empty history of a step not recorded
+            steps = dyn.decision_steps
+            profiled = np.flatnonzero(np.asarray(scenario.profiled))
+            self._cf, self._ci = fused.constants(cfg, profiled, self._weighted_rows)
+            self._no_profile = np.zeros((steps, num_envs)) if profiled.size else np.zeros((0, num_envs))
+            self._log_args = np.empty(steps * num_envs * fused.LOG_ARGS_PER_STEP)
+            self._log_mask = np.zeros((steps, num_envs), np.int64)
+            self._no_history = (np.empty((0, 6, num_envs, n)), np.empty((0, num_envs)),
+                                np.empty((0, num_envs, n), np.int64), np.empty((0, num_envs), np.int64))
 
     @property
     def lanes(self) -> np.ndarray:
@@ -153,27 +191,35 @@ class Simulation:
         if not perturb.all():
             fresh.set_rows(np.flatnonzero(~perturb), initial_state(self.scenario, self.cfg, int((~perturb).sum())))
         profile = AccelerationProfile.from_uniforms(self.cfg, uniforms[:, n_pert:])
-        p = self._perceive(fresh.data, self._keys if rows is None else role_keys(self.scenario.num_vehicles, m))
-        obs = assemble_rows(p.rows, self._scale)
+        obs, lanes, target, roles = self._look(fresh.data)
         if rows is None:
             self.state, self.profile = fresh, profile
-            self.obs, self._lanes, self.ideal_lanes, self.roles = obs, p.lanes, p.target, p.roles.T
+            self.obs, self._lanes, self.ideal_lanes, self.roles = obs, lanes, target, roles
         else:
             self.state.set_rows(rows, fresh)
             self.profile.set_rows(rows, profile)
             self.obs, self._lanes, self.ideal_lanes = self.obs.copy(), self._lanes.copy(), self.ideal_lanes.copy()
             self.roles = self.roles.copy()  # copies: the arrays the last step returned stay intact
-            self.obs[rows], self._lanes[:, rows], self.ideal_lanes[rows], self.roles[rows] = (
-                obs, p.lanes, p.target, p.roles.T)
+            self.obs[rows], self._lanes[:, rows], self.ideal_lanes[rows], self.roles[rows] = obs, lanes, target, roles
         return self.obs
 
     def _unperturbed_start(self):
         """The unperturbed initial state of one environment and what is perceived there (computed once)."""
         if self._start is None:
             start = initial_state(self.scenario, self.cfg, 1)
-            p = self._perceive(start.data, role_keys(self.scenario.num_vehicles, 1))
-            self._start = (start, assemble_rows(p.rows, self._scale), p.lanes, p.target, p.roles.T)
+            self._start = (start, *self._look(start.data))
         return self._start
+
+    def _look(self, data: np.ndarray):
+        """A reset's look at ``data`` [6, N, M]: observations [M, 24], lanes [N, M], ideal lanes [M], roles [M, 4]."""
+        n, m = data.shape[1:]
+        if self._fused is not None:
+            obs, lanes = np.empty((m, OBSERVATION_SIZE), np.float32), np.empty((n, m), np.int64)
+            target, roles = np.empty(m, np.int64), np.empty((4, m), np.int64)
+            self._fused.perceive_kernel(data, self._cf, self._ci, obs, lanes, target, roles)
+            return obs, lanes, target, roles.T
+        p = self._perceive(data, self._keys if m == self.num_envs else role_keys(n, m))
+        return assemble_rows(p.rows, self._scale), p.lanes, p.target, p.roles.T
 
     def _perceive(self, data: np.ndarray, keys: np.ndarray, previous: np.ndarray | None = None) -> _Percept:
         """Lanes (Eq. 5), roles V1..V4, ideal lane (Eq. 7) and the 24 rows of S1, S2 of ``data`` [6, N, E].
@@ -215,6 +261,8 @@ class Simulation:
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""
+        if self._fused is not None:
+            return self._step_fused(k, params, record)
         e = self.num_envs
         applied, projected = project_action(k, params, self._low, self._high)
         terms = np.empty((NUM_TERMS, e))
@@ -284,6 +332,48 @@ class Simulation:
             collision=coll, boundary_exit=bound, end_of_section=end, time_limit=time_limit & ~terminated,
             projected=projected, applied=applied, substeps=substeps,
             trajectory=_stack_history(history) if record else {},
+        )
+
+    def _step_fused(self, k: np.ndarray, params: np.ndarray, record: bool) -> StepResult:
+        """``step`` as one call of sim/fused.py's kernel (plus NumPy's log2 where R1 or R2 need it)."""
+        f, e, n = self._fused, self.num_envs, self.scenario.num_vehicles
+        k = np.ascontiguousarray(k, dtype=np.int64)
+        params = np.ascontiguousarray(params, dtype=np.float64)
+        state = self.state
+        accel = self._no_profile
+        if accel.shape[0]:  # scenario 4's profile, by AccelerationProfile itself, at the physics steps' times
+            accel = np.empty_like(accel)
+            t = state.t.copy()
+            for i in range(self._decision_steps):
+                accel[i] = self.profile(t)
+                t += self._dt
+        obs = np.empty((e, OBSERVATION_SIZE), np.float32)
+        fo, bo, io = np.empty((f.F_SIZE, e)), np.empty((f.B_SIZE, e), bool), np.empty((f.O_LANES + n, e), np.int64)
+        if record:
+            steps = self._decision_steps
+            history = (np.empty((steps, 6, e, n)), np.empty((steps, e)), np.empty((steps, e, n), np.int64),
+                       np.empty((steps, e), np.int64))
+        else:
+            history = self._no_history
+        n_sub, n_log = f.step_kernel(state.data, state.t, k, params, accel, self.ideal_lanes, self._cf, self._ci,
+                                     record, obs, fo, bo, io, self._log_args, self._log_mask, *history)
+        if n_log:
+            logs = self._log_args[:n_log]
+            np.log2(logs, out=logs)
+            f.finish_log_terms(self._log_args, self._log_mask, self._cf, self._ci, fo, bo, io, state.t)
+        ideal, roles, lanes = io[f.O_IDEAL], io[f.O_ROLES:f.O_LANES].T, io[f.O_LANES:]
+        self.obs, self._lanes, self.ideal_lanes, self.roles = obs, lanes, ideal, roles
+        trajectory = {}
+        if record:
+            data, t, lane, ideal_lane = (h[:n_sub] for h in history) if n_sub < self._decision_steps else history
+            trajectory = {"t": t, "x": data[:, 0], "y": data[:, 1], "vx": data[:, 2], "vy": data[:, 3],
+                          "ax": data[:, 4], "ay": data[:, 5], "lane": lane, "ideal_lane": ideal_lane}
+        return StepResult(
+            obs=obs, reward=fo[f.F_REWARD], terminated=bo[f.B_TERMINATED], truncated=bo[f.B_TRUNCATED],
+            terms=fo[f.F_TERMS:f.F_APPLIED].T, penalty=fo[f.F_PENALTY], total=fo[f.F_TOTAL], ideal_lane=ideal,
+            roles=roles, collision=bo[f.B_COLLISION], boundary_exit=bo[f.B_BOUNDARY], end_of_section=bo[f.B_END],
+            time_limit=bo[f.B_TIME_LIMIT], projected=bo[f.B_PROJECTED], applied=fo[f.F_APPLIED:].T,
+            substeps=io[f.O_SUBSTEPS], trajectory=trajectory,
         )
 
 
