@@ -49,6 +49,8 @@ class LaneChangeEnv(gym.Env):
         config: a ``Config``, a mapping, or a TOML path; None is the ``default`` preset.
         preset: ``"paper"`` or ``"default"``, the base for ``config`` (overrides its own).
         render_mode: None or ``"rgb_array"``.
+        backend: the simulation's, ``"auto"`` (the compiled kernel of sim/fused.py where numba
+            imports), ``"numba"`` or ``"numpy"`` (the reference kernels); bit-identical results.
 
     ``reset(options={"perturb": True})`` starts from a perturbed initial state
     (``config.traffic``); ``traffic.perturb_on_reset`` makes that the default.
@@ -57,7 +59,7 @@ class LaneChangeEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: int = 1, config: ConfigLike = None, preset: str | None = None,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, backend: str = "auto"):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.cfg = load_config(config, preset)
@@ -67,7 +69,7 @@ class LaneChangeEnv(gym.Env):
         self.action_space = action_space(self.cfg)
         decision_time = self.cfg.dynamics.dt * self.cfg.dynamics.decision_steps
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / decision_time))}
-        self.sim = Simulation(self.cfg, self.scenario, num_envs=1)
+        self.sim = Simulation(self.cfg, self.scenario, num_envs=1, backend=backend)
         self._ideal_lane = 1
         self._seed: int | None = None  # counter-based seeding (sim/seeding.py): episode = resets since seeding
         self._episode = 0

@@ -30,16 +30,20 @@ from hybridlane.sim.scenarios import get_scenario
 from hybridlane.sim.seeding import counter_uniforms
 
 class LaneChangeVectorEnv(VectorEnv):
-    """``num_envs`` copies of one scenario in one batched simulation."""
+    """``num_envs`` copies of one scenario in one batched simulation.
+
+    ``backend`` is the simulation's (see ``LaneChangeEnv``): ``"auto"``, ``"numba"`` or ``"numpy"``.
+    """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int = 1, scenario: int = 1, config: ConfigLike = None, preset: str | None = None):
+    def __init__(self, num_envs: int = 1, scenario: int = 1, config: ConfigLike = None, preset: str | None = None,
+                 backend: str = "auto"):
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         self.cfg = load_config(config, preset)
         self.num_envs = num_envs
-        self.sim = Simulation(self.cfg, get_scenario(scenario), num_envs)
+        self.sim = Simulation(self.cfg, get_scenario(scenario), num_envs, backend=backend)
         self.single_observation_space = observation_space(self.cfg)
         self.single_action_space = action_space(self.cfg)
         self.observation_space = batch_space(self.single_observation_space, num_envs)

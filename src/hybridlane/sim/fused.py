@@ -128,18 +128,16 @@ def _sign(a):
 
 
 @_jit
-def _perceive(data, e, previous, use_previous, cf, ci, rows, lanes, roles, found):
+def _perceive(data, e, previous, use_previous, cf, rows, lanes, roles, found, best, who):
     """Eq. 5, the roles V1..V4, Eq. 7 and the 24 rows of S1, S2 of environment ``e`` of ``data`` [6, N, E]
     (as ``Simulation._perceive``): lanes [N, E] and roles [4, E] written in place, the rows into ``rows`` [24],
-    ``found`` [4]; returns (ideal lane, x_0 - p_c*, collision)."""
+    ``found`` [4]; ``best``/``who`` [4] are scratch. Returns (ideal lane, x_0 - p_c*, collision)."""
     n = data.shape[1]
     lane_width = cf[C_LANE_WIDTH]
     for j in range(n):
         lanes[j, e] = 2 if data[0, j, e] >= lane_width else 1  # Eq. 5
     x0, y0, vx0, vy0 = data[0, 0, e], data[1, 0, e], data[2, 0, e], data[3, 0, e]
     lane0 = lanes[0, e]
-    best = np.empty(NUM_ROLES)
-    who = np.empty(NUM_ROLES, np.int64)
     for r in range(NUM_ROLES):
         best[r] = np.inf
         who[r] = 1  # a missing role reads a real vehicle (then replaced by its sentinel)
@@ -199,9 +197,10 @@ def perceive_kernel(data, cf, ci, obs, lanes, target, roles):
     """A reset's look at the road (no previous ideal lane): obs [E, 24], lanes [N, E], target [E], roles [4, E]."""
     rows = np.empty(OBSERVATION_SIZE)
     found = np.empty(NUM_ROLES, np.bool_)
+    best, who = np.empty(NUM_ROLES), np.empty(NUM_ROLES, np.int64)
     normalize = ci[I_NORMALIZE] != 0
     for e in range(data.shape[2]):
-        target[e] = _perceive(data, e, 0, False, cf, ci, rows, lanes, roles, found)[0]
+        target[e] = _perceive(data, e, 0, False, cf, rows, lanes, roles, found, best, who)[0]
         _write_obs(rows, obs, e, cf, normalize)
 
 
@@ -255,6 +254,8 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
     vehicle_width, cap, vx_max, magnitude = cf[C_VEHICLE_WIDTH], cf[C_TTC_CAP], cf[C_VX_MAX], cf[C_R5_MAGNITUDE]
     rows = np.empty(OBSERVATION_SIZE)
     found = np.empty(NUM_ROLES, np.bool_)
+    best, who = np.empty(NUM_ROLES), np.empty(NUM_ROLES, np.int64)
+    lanes, roles = io[O_LANES:], io[O_ROLES:O_LANES]
     req = np.zeros((2, n))  # requested (a_x, a_y) of each vehicle
     rate = np.empty(2 * NUM_ROLES)
     sub = np.empty(NUM_TERMS)
@@ -290,8 +291,8 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
                     data[c, j, e] += speed * dt + a * half_dt2  # Eq. 4
                     data[2 + c, j, e] = speed + a * dt  # Eq. 3
             t[e] += dt
-            target, offset, collision = _perceive(data, e, target, use_previous, cf, ci, rows, io[O_LANES:],
-                                                  io[O_ROLES:O_LANES], found)
+            target, offset, collision = _perceive(data, e, target, use_previous, cf, rows, lanes, roles, found,
+                                                  best, who)
             x0, vx0, vy0 = data[0, 0, e], data[2, 0, e], data[3, 0, e]
             # R1's and R2's log arguments (their logs are taken by the caller)
             bits = 0
@@ -327,7 +328,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
             sub[1] = 0.0
             sub[2] = _max(bound, err)
             sub[3] = -(offset * offset)  # R4
-            towards = vx0 * (target - io[O_LANES, e])  # R5
+            towards = vx0 * (target - lanes[0, e])  # R5
             if sign_form:
                 towards = _sign(towards)
             else:
