@@ -1,11 +1,14 @@
 """Speed of the environment: single env, native vector env, and highway-env side by side.
 
-    .venv/bin/python benchmarks/bench_env.py                 # about 30 s in all
+    .venv/bin/python benchmarks/bench_env.py                 # about a minute in all
     .venv/bin/python benchmarks/bench_env.py --seconds 1 --sizes 1 64
+    .venv/bin/python benchmarks/bench_env.py --backends numba   # the compiled kernel only
     .venv/bin/python benchmarks/bench_env.py --profile 5000 --presets paper   # where the time goes
     .venv/bin/python benchmarks/bench_env.py --cpu-time      # per second of CPU time, on a loaded machine
 
-What it measures (scenario 2, random actions, episode resets included):
+What it measures (scenario 2, random actions, episode resets included), with each
+simulation backend (``--backends``): ``numba``, the compiled kernel of sim/fused.py (what
+``backend="auto"`` picks), and ``numpy``, the reference NumPy kernels (bit-identical results):
 
 - the single env made through ``gymnasium.make`` (so with Gymnasium's wrappers),
   with both presets: ``paper`` holds an action for 1 physics step, ``default``
@@ -83,12 +86,12 @@ def _single_env_rate(env, actions, seconds: float, chunk: int) -> float:
     return _best_rate(run_chunk, seconds)
 
 
-def bench_single(preset: str, seconds: float) -> float:
+def bench_single(preset: str, seconds: float, backend: str = "auto") -> float:
     import gymnasium as gym
 
     import hybridlane
 
-    env = gym.make(hybridlane.ENV_ID, scenario=SCENARIO, preset=preset)
+    env = gym.make(hybridlane.ENV_ID, scenario=SCENARIO, preset=preset, backend=backend)
     rng = np.random.default_rng(0)
     box = env.action_space[1]
     ks = rng.integers(0, env.action_space[0].n, ACTION_BLOCK)
@@ -97,14 +100,14 @@ def bench_single(preset: str, seconds: float) -> float:
     return _single_env_rate(env, actions, seconds, chunk=200)
 
 
-def bench_vector(preset: str, num_envs: int, seconds: float) -> float:
+def bench_vector(preset: str, num_envs: int, seconds: float, backend: str = "auto") -> float:
     """Env-steps/s of the native vector env (autoreset included)."""
     import gymnasium as gym
 
     import hybridlane
 
     vec = gym.make_vec(hybridlane.ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point",
-                       scenario=SCENARIO, preset=preset)
+                       scenario=SCENARIO, preset=preset, backend=backend)
     vec.reset(seed=0)
     rng = np.random.default_rng(0)
     box = vec.unwrapped.single_action_space[1]
@@ -141,7 +144,7 @@ def bench_highway(seconds: float) -> float | None:
         return _single_env_rate(env, actions, seconds, chunk=20)
 
 
-def profile_single(preset: str, steps: int, top: int = 20) -> None:
+def profile_single(preset: str, steps: int, top: int = 20, backend: str = "auto") -> None:
     """cProfile of ``steps`` single-env steps (gymnasium.make, random actions): where the time goes."""
     import cProfile
     import pstats
@@ -150,7 +153,7 @@ def profile_single(preset: str, steps: int, top: int = 20) -> None:
 
     import hybridlane
 
-    env = gym.make(hybridlane.ENV_ID, scenario=SCENARIO, preset=preset)
+    env = gym.make(hybridlane.ENV_ID, scenario=SCENARIO, preset=preset, backend=backend)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     box = env.action_space[1]
@@ -164,7 +167,7 @@ def profile_single(preset: str, steps: int, top: int = 20) -> None:
             env.reset()
     profiler.disable()
     stats = pstats.Stats(profiler)
-    print(f"cProfile of {steps} single-env steps, preset {preset} "
+    print(f"cProfile of {steps} single-env steps, preset {preset}, backend {backend} "
           f"({stats.total_calls / steps:.0f} Python-level calls per step; times inflated by the profiler)")
     stats.sort_stats("tottime").print_stats(top)
 
@@ -178,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=2.0, help="wall time per case (default 2)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096], help="vector env sizes")
     parser.add_argument("--presets", nargs="+", default=["paper", "default"], choices=["paper", "default"])
+    parser.add_argument("--backends", nargs="+", default=["numba", "numpy"], choices=["numba", "numpy"],
+                        help="simulation backends (default both; the numba kernel is the default backend)")
     parser.add_argument("--no-highway", action="store_true", help="skip highway-env even if installed")
     parser.add_argument("--cpu-time", action="store_true",
                         help="rate per second of this process's CPU time rather than wall time (a loaded machine)")
@@ -194,8 +199,9 @@ def main(argv: list[str] | None = None) -> int:
         CLOCK = time.process_time
 
     if args.profile:
-        for name in args.presets:
-            profile_single(name, args.profile)
+        for backend in args.backends:
+            for name in args.presets:
+                profile_single(name, args.profile, backend=backend)
         return 0
 
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
@@ -206,14 +212,19 @@ def main(argv: list[str] | None = None) -> int:
           f"Python {platform.python_version()}, NumPy {np.__version__}")
     print()
 
-    single: dict[str, float] = {}
+    single: dict[tuple[str, str], float] = {}
     print("single env through gymnasium.make (steps/s)")
+    for backend in args.backends:
+        for name in args.presets:
+            sub = get_preset(name).dynamics.decision_steps
+            rate = bench_single(name, args.seconds, backend)
+            single[backend, name] = rate
+            print(f"  {backend:5s} preset {name:8s} ({sub} physics step{'s' if sub > 1 else ''}/step): {rate:12,.0f} "
+                  f"steps/s = {rate * sub:12,.0f} physics steps/s   target >= {TARGET_SINGLE:,}: "
+                  f"{_verdict(rate, TARGET_SINGLE)}", flush=True)
     for name in args.presets:
-        sub = get_preset(name).dynamics.decision_steps
-        rate = bench_single(name, args.seconds)
-        single[name] = rate
-        print(f"  preset {name:8s} ({sub} physics step{'s' if sub > 1 else ''}/step): {rate:12,.0f} steps/s"
-              f"  = {rate * sub:12,.0f} physics steps/s   target >= {TARGET_SINGLE:,}: {_verdict(rate, TARGET_SINGLE)}")
+        if ("numba", name) in single and ("numpy", name) in single:
+            print(f"  numba / numpy, preset {name}: {single['numba', name] / single['numpy', name]:.1f}x")
 
     highway = None if args.no_highway else bench_highway(args.seconds)
     if highway is None:
@@ -221,22 +232,24 @@ def main(argv: list[str] | None = None) -> int:
               if not args.no_highway else "  highway-v0: skipped (--no-highway)")
     else:
         print(f"  highway-v0 (2 lanes, 4 vehicles, 10 Hz sim/policy): {highway:12,.0f} steps/s")
-        for name, rate in single.items():
+        for (backend, name), rate in single.items():
             ratio = rate / highway
             like = " (like for like: 1 physics step of 0.1 s per step)" if name == "paper" else ""
-            print(f"  ratio hybridlane[{name}] / highway-env: {ratio:8.1f}x   target >= {TARGET_RATIO:.0f}x: "
+            print(f"  ratio hybridlane[{backend}, {name}] / highway-env: {ratio:8.1f}x   target >= {TARGET_RATIO:.0f}x: "
                   f"{_verdict(ratio, TARGET_RATIO)}{like}")
     print()
 
     print("native vector env (env-steps/s; actions sampled in one batch per step)")
-    for name in args.presets:
-        sub = get_preset(name).dynamics.decision_steps
-        for n in args.sizes:
-            rate = bench_vector(name, n, args.seconds)
-            line = f"  preset {name:8s} num_envs {n:5d}: {rate:14,.0f} env-steps/s = {rate * sub:14,.0f} physics steps/s"
-            if n == TARGET_VECTOR_SIZE:
-                line += f"   target >= {TARGET_VECTOR:,}: {_verdict(rate, TARGET_VECTOR)}"
-            print(line, flush=True)
+    for backend in args.backends:
+        for name in args.presets:
+            sub = get_preset(name).dynamics.decision_steps
+            for n in args.sizes:
+                rate = bench_vector(name, n, args.seconds, backend)
+                line = (f"  {backend:5s} preset {name:8s} num_envs {n:5d}: {rate:14,.0f} env-steps/s = "
+                        f"{rate * sub:14,.0f} physics steps/s")
+                if n == TARGET_VECTOR_SIZE:
+                    line += f"   target >= {TARGET_VECTOR:,}: {_verdict(rate, TARGET_VECTOR)}"
+                print(line, flush=True)
     return 0
 
 
