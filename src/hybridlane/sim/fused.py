@@ -103,21 +103,22 @@ def constants(cfg: Config, profiled: np.ndarray, weighted_rows: np.ndarray) -> t
 
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
+_jit_inline = numba.njit(cache=True, fastmath=False, nogil=True, inline="always")
 
 
-@_jit
+@_jit_inline
 def _max(a, b):
     """np.maximum on finite values."""
     return a if a >= b else b
 
 
-@_jit
+@_jit_inline
 def _min(a, b):
     """np.minimum on finite values."""
     return a if a <= b else b
 
 
-@_jit
+@_jit_inline
 def _sign(a):
     """np.sign."""
     if a > 0.0:
@@ -127,7 +128,7 @@ def _sign(a):
     return 0.0 if a == 0.0 else a
 
 
-@_jit
+@_jit_inline
 def _perceive(data, e, previous, use_previous, cf, rows, lanes, roles, found, best, who):
     """Eq. 5, the roles V1..V4, Eq. 7 and the 24 rows of S1, S2 of environment ``e`` of ``data`` [6, N, E]
     (as ``Simulation._perceive``): lanes [N, E] and roles [4, E] written in place, the rows into ``rows`` [24],
@@ -186,7 +187,7 @@ def _perceive(data, e, previous, use_previous, cf, rows, lanes, roles, found, be
     return target, offset, collision
 
 
-@_jit
+@_jit_inline
 def _write_obs(rows, obs, e, cf, normalize):
     for f in range(OBSERVATION_SIZE):
         obs[e, f] = np.float32(rows[f] / cf[C_SCALE + f]) if normalize else np.float32(rows[f])
@@ -204,7 +205,7 @@ def perceive_kernel(data, cf, ci, obs, lanes, target, roles):
         _write_obs(rows, obs, e, cf, normalize)
 
 
-@_jit
+@_jit_inline
 def _finish(e, fo, bo, cf, ci, t):
     """Terminated/truncated, the terminal penalty and the weighted total (Eq. 19) of environment ``e``."""
     failed = bo[B_COLLISION, e] or bo[B_BOUNDARY, e]
@@ -366,7 +367,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
     return n_sub, n_log
 
 
-@_jit
+@_jit_inline
 def _record(data, t, io, e, i, target, h_data, h_t, h_lane, h_ideal):
     for c in range(6):
         for j in range(data.shape[1]):
