@@ -60,7 +60,15 @@ class Critic(nn.Module):
                         NUM_DECISIONS)
 
     def forward(self, s: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        return self.mlp(torch.cat([self.encoder(s), x.flatten(-2)], -1))
+        """As pdqn.Critic: ``x`` [..., 3, 2], or [..., P, 3, 2] for P passes over one ``s`` (the encoder
+        and the state's share of the first layer computed once per state, as JoinedDense does)."""
+        h, x = self.encoder(s), x.flatten(-2)
+        first = self.mlp[0]
+        if x.dim() == h.dim():
+            return self.mlp(torch.cat([h, x], -1))
+        width = h.shape[-1]
+        z = (h @ first.weight[:, :width].T)[..., None, :] + x @ first.weight[:, width:].T + first.bias
+        return self.mlp[1:](z)
 
 
 class TorchPDQN:
@@ -100,8 +108,16 @@ class TorchPDQN:
         if not self.multipass:
             return critic(s, x)
         x_passes = x[:, None] * self.eye  # [B, pass, k, 2]: pass k sees only x_k
-        s_passes = s[:, None].expand(-1, NUM_DECISIONS, -1)
-        return critic(s_passes, x_passes).diagonal(dim1=-2, dim2=-1)  # Q_k of pass k
+        return critic(s, x_passes).diagonal(dim1=-2, dim2=-1)  # Q_k of pass k
+
+    def q_taken(self, critic: Critic, obs: torch.Tensor, x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """As PDQN.q_taken: Q of the taken k only; for MP-DQN the one pass that sees x_k."""
+        if not self.multipass:
+            q = self.q_values(critic, obs, x)
+        else:
+            x_pass = (x / self.bound) * nn.functional.one_hot(k, NUM_DECISIONS).to(x.dtype)[..., None]
+            q = critic(obs / self.obs_scale, x_pass[:, None])[:, 0]
+        return q.gather(1, k[:, None])[:, 0]
 
     def update(self, batch: dict) -> tuple[float, float]:
         """One update on ``batch`` (tensors: obs [B, 24], k [B], params [B, 3, 2], reward, next_obs, terminated)."""
@@ -110,8 +126,8 @@ class TorchPDQN:
             x_next = self.parameters(self.actor_target, batch["next_obs"])
             q_next = self.q_values(self.critic_target, batch["next_obs"], x_next).amax(-1)
             y = batch["reward"] + cfg.gamma * (1.0 - batch["terminated"]) * q_next
-        q = self.q_values(self.critic, batch["obs"], batch["params"])
-        critic_loss = (q.gather(1, batch["k"][:, None])[:, 0] - y).square().mean()  # Eq. 26
+        q = self.q_taken(self.critic, batch["obs"], batch["params"], batch["k"])
+        critic_loss = (q - y).square().mean()  # Eq. 26
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         if cfg.max_grad_norm > 0:
