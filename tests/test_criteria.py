@@ -175,3 +175,30 @@ def test_the_tool_prints_the_table(capsys):
     assert tool.main(["pretrained:s1", "--scenario", "1", "--episodes", "1", "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "| 1. no collision, no exit | 2/2 |" in out and "6. below MOBIL+IDM" in out
+
+
+def test_greedy_check_counts_the_spells_criteria_counts():
+    """train.greedy_episode and episode_checks agree on lingering, a spell that the ideal lane's
+    switching back ends included: the ego speeds up past V2 (lane 2 ideal), then brakes until V2
+    draws ahead and, with ties of Eq. 7 going to the current lane, lane 1 is ideal again."""
+    from hybridlane.config import with_overrides
+    from hybridlane.envs import LaneChangeEnv
+    from hybridlane.experiments.record import record_episode
+    from hybridlane.experiments.train import greedy_episode
+
+    cfg = with_overrides(preset("paper"), ["reward.ideal_lane_tie=current"])  # one physics step per decision
+
+    class SpeedUpThenBrake:
+        decision_steps = 1
+
+        def reset(self):
+            pass
+
+        def act(self, obs, info):
+            return 1, np.array([0.0, 0.5 if info["time"] < 4.0 else -1.0])
+
+    greedy = greedy_episode(SpeedUpThenBrake(), 1, cfg)
+    checks = criteria.episode_checks(record_episode(LaneChangeEnv(1, cfg), SpeedUpThenBrake(), 0, False), 1, cfg)
+    assert greedy["lanes"] == () and checks["lanes_entered"] == ()
+    assert checks["linger_s"] > 5.0  # lane 2 was ideal for seconds, then lane 1 again
+    assert greedy["linger_s"] == pytest.approx(checks["linger_s"])

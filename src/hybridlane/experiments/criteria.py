@@ -17,8 +17,8 @@ before.
    (15 s): from the first step whose ideal lane differs from the ego's lane to the first
    step where they agree again (the ego crossed, or the ideal lane switched back), or to
    the episode's last step. A spell ended by the ideal lane switching back counts too: the
-   ego had that long to cross and did not (``train.greedy_episode`` counts only spells
-   ended by a crossing or by the end).
+   ego had that long to cross and did not (``train.greedy_episode`` counts the same spells,
+   at the resolution of its decision steps).
 4. ``v2``: at the first crossing, ``dy = y_ego - y_V2`` (Table 3's V2, ``train.V2_INDEX``):
    ``ahead`` when dy > 0 (passed V2 first, the paper's Fig. 6), else ``behind`` (merged
    behind it); ``alongside`` when ``|dy| < road.vehicle_length``, which fails. An

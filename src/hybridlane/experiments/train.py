@@ -62,7 +62,8 @@ def greedy_episode(controller, scenario: int, cfg: Config, perturb: bool = False
     Returns return (raw), length (decision steps), collision, boundary_exit, lanes (the lanes the
     ego entered, in order), change_times (s), final_offset (m from the ideal lane's centre),
     final_lane, final_ideal_lane, ahead_of_v2 (ego ahead of Table 3's V2 when it first crossed),
-    linger_s (longest wait from a lane becoming ideal to the ego crossing into it) and success.
+    linger_s (longest spell off the ideal lane: from a lane becoming ideal to the ego crossing into it,
+    to the ideal lane switching back, or to the end, as criteria.episode_checks counts it) and success.
     """
     from hybridlane.envs import LaneChangeEnv
 
@@ -90,11 +91,13 @@ def greedy_episode(controller, scenario: int, cfg: Config, perturb: bool = False
                     ahead = bool(veh["y"][i, 0] > veh["y"][i, V2_INDEX])
                 if ideal_since is not None:
                     linger = max(linger, float(veh["t"][i]) - ideal_since)
+                    ideal_since = None
                 lane = now
         ideal = int(info["ideal_lane"])
         if ideal != lane and ideal_since is None:
             ideal_since = info["time"]
-        elif ideal == lane:
+        elif ideal == lane and ideal_since is not None:  # the ideal lane switched back: that wait counts too
+            linger = max(linger, info["time"] - ideal_since)
             ideal_since = None
     if ideal_since is not None:  # still waiting at the end: the wait so far counts
         linger = max(linger, info["time"] - ideal_since)
