@@ -104,8 +104,11 @@ def test_pretrained_evaluates_the_shipped_policies(tmp_path):
     with open(out / "table4.csv") as fh:
         rows = list(csv.DictReader(fh))
     controllers = {(r["scenario"], r["controller"]) for r in rows}
-    assert ("1", f"{shipped[1]}-default") in controllers and ("1", "mobil-idm") in controllers
+    assert ("1", f"{shipped[1][0]}-default") in controllers and ("1", "mobil-idm") in controllers
     assert ("3", "mobil-idm") in controllers and not (out / "runs").exists()  # nothing trained
+    report = (out / "report.md").read_text()  # the criteria table names each policy's training seed
+    for scenario in (1, 3):
+        assert f"| {shipped[scenario][0]}-default (seed {shipped[scenario][1]}) | {scenario} |" in report
 
 
 def test_paper_seeds_sets_the_paper_preset_apart():

@@ -102,7 +102,8 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
             _stage(f"no shipped policy for scenario {', '.join(map(str, missing))}: MOBIL+IDM only there")
         for scenario in plan.scenarios:
             if scenario in shipped:
-                policies[(label(shipped[scenario], "default"), scenario, 0)] = f"pretrained:s{scenario}"
+                algo, seed = shipped[scenario]
+                policies[(label(algo, "default"), scenario, seed)] = f"pretrained:s{scenario}"
     else:
         from hybridlane.agents.checkpoint import CHECKPOINT_NAME
         from hybridlane.experiments.train import episode_budget, train
@@ -226,14 +227,14 @@ def _train_in_parallel(pending: list[tuple[str, tuple]], jobs: int, progress: bo
     bar.close()
 
 
-def shipped_policies() -> dict[int, str]:
-    """{scenario: algorithm} of the policies shipped in ``hybridlane/pretrained`` (MANIFEST.json)."""
+def shipped_policies() -> dict[int, tuple[str, int]]:
+    """{scenario: (algorithm, training seed)} of the policies shipped in ``hybridlane/pretrained`` (MANIFEST.json)."""
     from importlib import resources
 
     manifest = resources.files("hybridlane").joinpath("pretrained", "MANIFEST.json")
     if not manifest.is_file():
         return {}
-    return {int(name[1:]): entry["algo"] for name, entry in json.loads(manifest.read_text()).items()}
+    return {int(name[1:]): (entry["algo"], int(entry["seed"])) for name, entry in json.loads(manifest.read_text()).items()}
 
 
 def _algos(plan: Plan, preset_name: str) -> tuple[str, ...]:
