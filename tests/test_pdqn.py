@@ -147,6 +147,37 @@ def test_multipass_removes_cross_parameter_dependence(algo, coupled):
         assert off.max() == 0.0
 
 
+@pytest.mark.parametrize("algo", ["pdqn", "mpdqn"])
+def test_q_taken_is_q_values_at_the_taken_k(algo):
+    """The critic loss's Q of the taken k (MP-DQN: that one pass) equals Q of the three passes at k."""
+    agent = make(algo)
+    state = agent.init(jax.random.key(14))
+    rng = np.random.default_rng(15)
+    obs = jnp.asarray(rng.normal(size=(64, 24)) * 5, jnp.float32)
+    x = jnp.asarray(rng.uniform(-0.3, 0.3, size=(64, 3, 2)), jnp.float32)
+    k = jnp.asarray(rng.integers(0, 3, size=64), jnp.int32)
+    all_k = np.asarray(agent.q_values(state.critic, obs, x))[np.arange(64), np.asarray(k)]
+    np.testing.assert_allclose(np.asarray(agent.q_taken(state.critic, obs, x, k)), all_k, rtol=1e-5, atol=1e-5)
+
+
+def test_multipass_critic_equals_one_full_pass_per_k():
+    """MP-DQN's shared encoder and split first layer (JoinedDense) give what P-DQN's critic gives
+    on each pass's masked parameters, three separate full passes."""
+    agent = make("mpdqn")
+    state = agent.init(jax.random.key(16))
+    rng = np.random.default_rng(17)
+    state = state._replace(critic=jax.tree.map(  # nonzero biases too (they start at 0)
+        lambda p: p + 0.1 * jnp.asarray(rng.normal(size=p.shape), p.dtype), state.critic))
+    obs = jnp.asarray(rng.normal(size=(32, 24)) * 5, jnp.float32)
+    x = jnp.asarray(rng.uniform(-0.3, 0.3, size=(32, 3, 2)), jnp.float32)
+    q = np.asarray(agent.q_values(state.critic, obs, x))
+    s, scaled = obs / agent.obs_scale, x / agent.bound
+    for k in range(3):
+        masked = scaled * (jnp.arange(3) == k)[:, None]  # pass k: only x_k
+        full = np.asarray(agent.critic_net.apply(state.critic, s, masked))[:, k]
+        np.testing.assert_allclose(q[:, k], full, rtol=1e-5, atol=1e-5)
+
+
 def test_update_many_equals_sequential_updates():
     agent = make("mpdqn")
     state = agent.init(jax.random.key(12))
