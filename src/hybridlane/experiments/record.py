@@ -322,6 +322,6 @@ def _csv_value(value: Any) -> Any:
 
 
 __all__ = [
-    "COLUMNS", "EGO_COLUMNS", "EpisodeTable", "REWARD_COLUMNS", "ideal_lanes",
+    "COLUMNS", "EGO_COLUMNS", "EpisodeTable", "REWARD_COLUMNS",
     "record_batch", "record_episode", "reset_uniforms", "supports_batch", "write_csv_rows",
 ]
