@@ -1,7 +1,7 @@
 import gymnasium as gym
 import numpy as np
 
-import hybridlane  # noqa: F401  (registers the environment)
+import hybridlane  # registers the environment; walked in test_every_public_name_exists
 
 
 def test_make_reset_step():
@@ -16,8 +16,6 @@ def test_every_public_name_exists():
     """Each module's ``__all__`` names only what the module defines (``from m import *`` works)."""
     import importlib
     import pkgutil
-
-    import hybridlane
 
     for info in pkgutil.walk_packages(hybridlane.__path__, "hybridlane."):
         module = importlib.import_module(info.name)

@@ -265,7 +265,7 @@ class Simulation:
         e = self.num_envs
         applied, projected = project_action(k, params, self._low, self._high)
         terms = np.empty((NUM_TERMS, e))
-        alive = None
+        alive = ended = None  # set once an environment ends (then "before" freezes it)
         all_alive = True
         history: list[tuple] = []
         state = self.state
