@@ -199,3 +199,35 @@ def test_perturb_starts_reaches_the_training_env(tiny, tmp_path, monkeypatch, pe
     cfg = with_overrides(tiny, [f"train.perturb_starts={str(perturb).lower()}"])
     train(cfg, 1, "pdqn", 0, tmp_path / "r", episodes=4, progress=False)
     assert seen == [perturb]
+
+
+def test_keep_best_keeps_the_best_checks_policy_and_survives_resume(tiny, tmp_path):
+    """With train.keep_best the run's policy is the one of the check with the highest score
+    (successes over check_episodes, then mean return, the later on ties), read off scalars.csv;
+    the training itself is the same as without it; a resumed run keeps the best found before."""
+    from hybridlane.agents.checkpoint import POLICY_FORMAT, read_msgpack
+
+    cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=3"])
+    run = train(cfg, 1, "mpdqn", 5, tmp_path / "best", episodes=24, progress=False)
+    rows = scalars(run)
+    checks = [r for r in rows if r["check_successes"] != ""]
+    assert len(checks) == 6 and all(0 <= int(r["check_successes"]) <= 3 for r in checks)
+    best = max(checks, key=lambda r: (int(r["check_successes"]), float(r["check_mean_return"]), int(r["episode"])))
+    policy = read_msgpack(run / "policy.msgpack", POLICY_FORMAT)
+    assert policy["episode"] == int(best["episode"])
+    assert read_msgpack(run / "best_policy.msgpack", POLICY_FORMAT)["episode"] == int(best["episode"])
+    # the checks' extra episodes do not change training: the same returns as a run without them
+    plain = train(tiny, 1, "mpdqn", 5, tmp_path / "plain", episodes=24, progress=False)
+    assert [r["return"] for r in rows] == [r["return"] for r in scalars(plain)]
+    # resumed in two halves: the same best policy
+    half = train(cfg, 1, "mpdqn", 5, tmp_path / "half", episodes=12, progress=False)
+    half = train(cfg, 1, "mpdqn", 5, half, episodes=24, resume=True, progress=False)
+    assert read_msgpack(half / "policy.msgpack", POLICY_FORMAT)["episode"] == int(best["episode"])
+
+
+def test_check_seeds_are_apart_from_training_seeds():
+    from hybridlane.experiments.train import check_seed, env_seed
+
+    training = {env_seed(s, ep) for s in range(3) for ep in range(5000)}
+    checks = {check_seed(s, j) for s in range(3) for j in range(1, 50)}
+    assert not training & checks and len(checks) == 3 * 49

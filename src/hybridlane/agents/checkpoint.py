@@ -25,6 +25,7 @@ CHECKPOINT_FORMAT = "hybridlane-checkpoint"
 POLICY_FORMAT = "hybridlane-policy"
 CHECKPOINT_NAME = "checkpoint.msgpack"
 POLICY_NAME = "policy.msgpack"
+BEST_POLICY_NAME = "best_policy.msgpack"  # train.keep_best: the best check's policy (policy.msgpack is then the same)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

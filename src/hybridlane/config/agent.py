@@ -97,6 +97,16 @@ class TrainConfig:
         25, "episodes", "ours", lo=1, doc="a greedy unperturbed episode (the success check) after this many episodes",
     )
     checkpoint_every: int = param(100, "episodes", "ours", lo=1, doc="periodic checkpoint interval")
+    check_episodes: int = param(
+        1, "episodes", "ours", lo=1,
+        doc="greedy episodes per success check: the unperturbed start, then check_episodes - 1 perturbed starts, "
+            "the same at every check (seeds of their own, apart from training's and the evaluation's)",
+    )
+    keep_best: bool = param(
+        False, "", "ours (as Stable-Baselines3's EvalCallback keeps its best model)",
+        doc="the run's policy is the one of the check with the most successful episodes (a higher mean check "
+            "return breaks ties, then the later check), not the last one; also written as best_policy.msgpack",
+    )
     success_offset: float = param(
         0.3, "m", "issue 4 criterion", lo=0.0, lo_open=True,
         doc="greedy success: the ego ends within this lateral distance of the ideal lane's centre",

@@ -142,6 +142,19 @@ def env_seed(seed: int, episode: int) -> int:
     return (seed * 1_000_003 + episode) % (2**63)
 
 
+CHECK_STREAM = 2**40  # offset of the checks' perturbed starts: no training episode reaches it
+
+
+def check_seed(seed: int, j: int) -> int:
+    """The seed of the success check's perturbed start ``j`` (1, 2, ...), the same at every check."""
+    return env_seed(seed, CHECK_STREAM + j)
+
+
+def check_score(checks: list[dict[str, Any]]) -> tuple[int, float]:
+    """A check's score for ``train.keep_best``: (successful episodes, mean return); larger is better."""
+    return sum(bool(c["success"]) for c in checks), float(np.mean([c["return"] for c in checks]))
+
+
 class _Stop:
     """Ctrl-C asks the loop to stop at the end of the round (after a checkpoint); twice stops now."""
 
@@ -179,7 +192,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
 
     from hybridlane import __version__
     from hybridlane.agents.checkpoint import (
-        CHECKPOINT_FORMAT, CHECKPOINT_NAME, POLICY_NAME, POLICY_FORMAT, atomic_write_bytes, read_msgpack,
+        BEST_POLICY_NAME, CHECKPOINT_FORMAT, CHECKPOINT_NAME, POLICY_NAME, POLICY_FORMAT, atomic_write_bytes, read_msgpack,
         restore_tree, write_msgpack,
     )
     from hybridlane.agents.policy import Policy, build_agent, policy_payload
@@ -199,6 +212,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         raise UsageError(f"episodes must be at least 1, got {total_episodes}")
     run_dir = Path(out_dir)
     ckpt_path, policy_path, scalars_path = run_dir / CHECKPOINT_NAME, run_dir / POLICY_NAME, run_dir / "scalars.csv"
+    best_path = run_dir / BEST_POLICY_NAME
+    best: dict[str, Any] | None = None  # train.keep_best: the best check's score and policy payload
 
     agent = build_agent(cfg)
     tc = cfg.train
@@ -217,6 +232,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             raise UsageError(f"{ckpt_path}: replay buffer does not match this configuration ({err})") from None
         counters = {key: type(value)(doc["counters"][key]) for key, value in counters.items()}
         rows = _read_rows(scalars_path, counters["episode"])
+        if tc.keep_best and doc.get("best") and best_path.is_file():
+            best = {"score": (int(doc["best"]["successes"]), float(doc["best"]["mean_return"])),
+                    "payload": read_msgpack(best_path, POLICY_FORMAT)}
     else:
         if ckpt_path.exists() or scalars_path.exists():
             raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --out")
@@ -239,11 +257,13 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
 
     def save() -> None:
         payload = policy_payload(cfg, state, scenario, counters["episode"])
+        best_doc = None if best is None else {"successes": best["score"][0], "mean_return": best["score"][1],
+                                              "episode": best["payload"]["episode"]}
         write_msgpack(ckpt_path, CHECKPOINT_FORMAT, {
             "policy": payload, "train_state": jax.device_get(_to_state_dict(state)), "replay": buffer.state_dict(),
-            "counters": counters, "run": run_info,
+            "counters": counters, "run": run_info, "best": best_doc,
         })
-        write_msgpack(policy_path, POLICY_FORMAT, payload)
+        write_msgpack(policy_path, POLICY_FORMAT, payload if best is None else best["payload"])
 
     bar = _progress(progress, total_episodes, counters["episode"])
     smoothed = float(rows[-1]["return"]) if rows else None
@@ -301,7 +321,15 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             if counters["episode"] // tc.eval_every > ep0 // tc.eval_every or counters["episode"] == total_episodes:
                 live = Policy(cfg, state.actor, state.critic, scenario, algo, counters["episode"], agent=agent)
                 greedy = greedy_episode(live, scenario, cfg)
-                last_success = int(greedy["success"])
+                checks = [greedy] + [greedy_episode(live, scenario, cfg, perturb=True, seed=check_seed(seed, j))
+                                     for j in range(1, tc.check_episodes)]
+                greedy["check_score"] = check_score(checks)
+                last_success = (int(greedy["success"]) if tc.check_episodes == 1
+                                else f"{greedy['check_score'][0]}/{tc.check_episodes}")
+                if tc.keep_best and (best is None or greedy["check_score"] >= best["score"]):
+                    best = {"score": greedy["check_score"],
+                            "payload": jax.device_get(policy_payload(cfg, state, scenario, counters["episode"]))}
+                    write_msgpack(best_path, POLICY_FORMAT, best["payload"])
             wall = time.perf_counter() - wall0
             for i in range(n_active):
                 row = {
@@ -368,11 +396,13 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
 def _greedy_columns(greedy: dict | None) -> dict:
     if greedy is None:
         return {"greedy_success": "", "greedy_return": "", "greedy_lanes": "", "greedy_ahead_of_v2": "",
-                "greedy_linger_s": "", "greedy_final_offset": ""}
+                "greedy_linger_s": "", "greedy_final_offset": "", "check_successes": "", "check_mean_return": ""}
     ahead = "" if greedy["ahead_of_v2"] is None else int(greedy["ahead_of_v2"])
+    successes, mean_return = greedy["check_score"]
     return {"greedy_success": int(greedy["success"]), "greedy_return": greedy["return"],
             "greedy_lanes": "-".join(map(str, greedy["lanes"])) or "none", "greedy_ahead_of_v2": ahead,
-            "greedy_linger_s": greedy["linger_s"], "greedy_final_offset": greedy["final_offset"]}
+            "greedy_linger_s": greedy["linger_s"], "greedy_final_offset": greedy["final_offset"],
+            "check_successes": successes, "check_mean_return": mean_return}
 
 
 def _read_rows(path: Path, upto: int) -> list[dict]:
