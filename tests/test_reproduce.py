@@ -109,6 +109,9 @@ def test_pretrained_evaluates_the_shipped_policies(tmp_path):
     report = (out / "report.md").read_text()  # the criteria table names each policy's training seed
     for scenario in (1, 3):
         assert f"| {shipped[scenario][0]}-default (seed {shipped[scenario][1]}) | {scenario} |" in report
+    seeds = {1: shipped[1][1], 3: shipped[3][1]}
+    assert f"- shipped policies' training seeds (scenario: seed): {seeds}" in report
+    assert "- training (" not in report  # nothing was trained
 
 
 def test_paper_seeds_sets_the_paper_preset_apart():

@@ -172,7 +172,9 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                       "agents are barely trained. `hybridlane reproduce --pretrained` evaluates the shipped policies.")
     report = write_report(
         out, rows=rows, figures=figures, animations=animations, configs=configs,
-        seeds={**{f"training ({p})": list(plan.seeds_for(p)) for p in plan.presets}, "evaluation": [plan.eval_seed]},
+        seeds={**({"shipped policies' training seeds (scenario: seed)": {s: seed for _, s, seed in policies}}
+                  if plan.pretrained else {f"training ({p})": list(plan.seeds_for(p)) for p in plan.presets}),
+               "evaluation": [plan.eval_seed]},
         wall_times=wall,
         quick=plan.quick, quick_note=quick_note, paper_preset_confirmation=_paper_preset_text(rows), criteria=criteria,
         command=" ".join(["hybridlane", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("hybridlane") else None,
