@@ -33,6 +33,7 @@ VARIANTS = [  # (preset, overrides): the options that change the step's arithmet
                                                                   "lane_changing_form": "sign"}, **SHORT_ROAD}),
     ("paper", {"reward": {"lane_changing_form": "speed", "scale_output": True}, **SHORT_ROAD}),
     ("default", {"episode": {"end_of_section": "terminated", "max_time": 6.0}}),
+    ("default", {"reward": {"inverse_ttc_threshold": 0.05, "weights": {"inverse_ttc": 100.0}}}),
 ]
 
 

@@ -148,3 +148,22 @@ def test_inverse_ttc_reward_term_is_minus_the_metric_series(scenario):
     term = table.pivot("reward_inverse_ttc")[1:, 0]
     assert series[1:].max() > 0.05  # the baseline does close on someone
     np.testing.assert_allclose(-term, series[1:], atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_inverse_ttc_threshold_is_a_hinge(backend):
+    """With reward.inverse_ttc_threshold = h the term is -max(0, series - h): 0 below h, -(series - h) above."""
+    from hybridlane.baselines import MobilIdmController
+    from hybridlane.config import with_overrides
+    from hybridlane.envs.lane_change import LaneChangeEnv
+    from hybridlane.experiments.record import record_episode
+
+    if backend == "numba":
+        pytest.importorskip("numba")
+    h = 0.05
+    cfg = with_overrides(preset("paper"), [f"reward.inverse_ttc_threshold={h}"])
+    table = record_episode(LaneChangeEnv(1, cfg, backend=backend), MobilIdmController(cfg), seed=0, perturb=True)
+    _, series = metrics.inverse_ttc_series(table, cfg)
+    term = table.pivot("reward_inverse_ttc")[1:, 0]
+    assert (series[1:] > h).any() and ((series[1:] > 0) & (series[1:] < h)).any()  # both sides are tested
+    np.testing.assert_allclose(-term, np.maximum(series[1:] - h, 0.0), atol=1e-12)

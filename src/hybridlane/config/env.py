@@ -85,6 +85,12 @@ class RewardConfig:
         doc="when neither lane's leader is strictly faster, the ideal lane is the ego's current lane (Eq. 7) or "
             "the previous ideal lane (so braking or drifting across the line never makes a lane ideal)",
     )
+    inverse_ttc_threshold: float = param(
+        0.0, "1/s", "ours (the paper has no such term)", lo=0.0,
+        doc="the inverse-TTC term counts only the part above this level, -max(0, ITTC - threshold): a hinge "
+            "that asks for no time to collision shorter than 1 / threshold without taxing harmless closing; "
+            "0 is the plain term",
+    )
     terminal_penalty: float = param(
         0.0, "", "ours (DECISIONS.md trial)", hi=0.0,
         doc="added once, raw units, when an episode ends in a collision or a boundary exit",

@@ -118,6 +118,7 @@ class Simulation:
         self._half_width = 0.5 * road.vehicle_width
         self._vehicle_width = road.vehicle_width
         self._ttc_cap = 1.0 / dyn.dt
+        self._ttc_threshold = rc.inverse_ttc_threshold
         self._tie_previous = rc.ideal_lane_tie != "current"
         self._section_length = road.section_length
         self._body = np.array([road.vehicle_width, road.vehicle_length])[:, None, None]
@@ -256,7 +257,8 @@ class Simulation:
         rewards.comfort_rows(data[4:6, 0], out=out[5])
         rewards.efficiency_rows(data[3, 0], self._free_flow, out=out[6])
         rewards.inverse_ttc_rows(block, dist, p.found, self._thresholds[0, 0, 0], self._thresholds[1, 0, 0],
-                                 self._vehicle_width, self._ttc_cap, out=out[7], near=near)
+                                 self._vehicle_width, self._ttc_cap, out=out[7], near=near,
+                                 threshold=self._ttc_threshold)
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""

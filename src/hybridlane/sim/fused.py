@@ -44,8 +44,8 @@ NUM_LANE_SLOTS = 3  # lanes are indexed 1, 2 (slot 0 unused), as in sentinel_tab
 (C_DT, C_HALF_DT2, C_LOW_X, C_LOW_Y, C_HIGH_X, C_HIGH_Y, C_LANE_WIDTH, C_ROAD_WIDTH, C_HALF_WIDTH,
  C_VEHICLE_WIDTH, C_VEHICLE_LENGTH, C_TTC_CAP, C_SECTION_LENGTH, C_FREE_FLOW, C_DELTA_1, C_DELTA_2, C_DELTA_3,
  C_FLOOR, C_BOUND, C_TAU, C_STANDSTILL, C_R5_MAGNITUDE, C_VX_MAX, C_TERMINAL_PENALTY, C_TIME_LIMIT, C_OUT_SCALE,
- C_PROJECTION_TOLERANCE) = range(27)
-C_CENTRES = 27  # [3] Eq. 8's centre of lane n at C_CENTRES + n
+ C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD) = range(28)
+C_CENTRES = 28  # [3] Eq. 8's centre of lane n at C_CENTRES + n
 C_SENTINELS = C_CENTRES + NUM_LANE_SLOTS  # [5, 4, 3] sentinel_table
 C_SCALE = C_SENTINELS + NUM_FEATURES * NUM_ROLES * NUM_LANE_SLOTS  # [24] normalisation divisors
 C_WEIGHTS = C_SCALE + OBSERVATION_SIZE  # [8]
@@ -87,6 +87,7 @@ def constants(cfg: Config, profiled: np.ndarray, weighted_rows: np.ndarray) -> t
     cf[C_TERMINAL_PENALTY], cf[C_TIME_LIMIT] = rc.terminal_penalty, cfg.episode.max_time - 1e-9
     cf[C_OUT_SCALE] = rc.training_scale if rc.scale_output else 1.0
     cf[C_PROJECTION_TOLERANCE] = PROJECTION_TOLERANCE
+    cf[C_TTC_THRESHOLD] = rc.inverse_ttc_threshold
     cf[C_CENTRES:C_SENTINELS] = (np.arange(NUM_LANE_SLOTS) - 0.5) * road.lane_width
     cf[C_SENTINELS:C_SCALE] = sentinel_table(cfg).ravel()
     cf[C_SCALE:C_WEIGHTS] = normalisation_scale(cfg)
@@ -253,6 +254,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
     half_width, road_width, section_length = cf[C_HALF_WIDTH], cf[C_ROAD_WIDTH], cf[C_SECTION_LENGTH]
     v_f, tau, standstill, bound = cf[C_FREE_FLOW], cf[C_TAU], cf[C_STANDSTILL], cf[C_BOUND]
     vehicle_width, cap, vx_max, magnitude = cf[C_VEHICLE_WIDTH], cf[C_TTC_CAP], cf[C_VX_MAX], cf[C_R5_MAGNITUDE]
+    ttc_threshold = cf[C_TTC_THRESHOLD]
     rows = np.empty(OBSERVATION_SIZE)
     found = np.empty(NUM_ROLES, np.bool_)
     best, who = np.empty(NUM_ROLES), np.empty(NUM_ROLES, np.int64)
@@ -338,7 +340,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
             ax0, ay0 = data[4, 0, e], data[5, 0, e]
             sub[5] = -(ax0 * ax0 + ay0 * ay0)  # comfort
             sub[6] = _min(vy0, v_f) / v_f  # efficiency
-            sub[7] = -_min(worst, cap)  # inverse TTC
+            sub[7] = -_max(_min(worst, cap) - ttc_threshold, 0.0)  # inverse TTC, less its threshold
             for q in range(NUM_TERMS):
                 fo[F_TERMS + q, e] = sub[q] if i == 0 else fo[F_TERMS + q, e] + sub[q]
             # events

@@ -172,14 +172,15 @@ def inverse_ttc(block: np.ndarray, found: np.ndarray, cfg: Config) -> np.ndarray
     rc = cfg.reward
     rows = np.asarray(block, float).transpose(2, 1, 0)  # [5, 4, E]
     return inverse_ttc_rows(rows, np.abs(rows[:2]), np.asarray(found).T, rc.delta_1, rc.delta_2,
-                            cfg.road.vehicle_width, 1.0 / cfg.dynamics.dt)
+                            cfg.road.vehicle_width, 1.0 / cfg.dynamics.dt, threshold=rc.inverse_ttc_threshold)
 
 
 def inverse_ttc_rows(block: np.ndarray, dist: np.ndarray, found: np.ndarray, delta_1: float, delta_2: float,
                      vehicle_width: float, cap: float, out: np.ndarray | None = None,
-                     near: np.ndarray | None = None) -> np.ndarray:
+                     near: np.ndarray | None = None, threshold: float = 0.0) -> np.ndarray:
     """The inverse-TTC term component-major: ``block`` [5, 4, E] (dx, dy, dvx, dvy, dn per role),
-    ``dist`` [2, 4, E] its (|dx|, |dy|), ``found`` [4, E]; the maximum over roles [E].
+    ``dist`` [2, 4, E] its (|dx|, |dy|), ``found`` [4, E]; minus the maximum over roles [E], less
+    ``threshold`` (``reward.inverse_ttc_threshold``) and floored at 0 when that is set.
     ``near`` [2, 4, E] is (|dx| < delta_1, |dy| < delta_2) if the caller has it."""
     if near is None:
         near = dist < np.array([delta_1, delta_2])[:, None, None]
@@ -194,6 +195,9 @@ def inverse_ttc_rows(block: np.ndarray, dist: np.ndarray, found: np.ndarray, del
     rate = np.zeros_like(closing)  # closing implies a gap > 0
     np.divide(closing, dist, out=rate, where=closing > 0)
     worst = np.minimum(np.maximum.reduce(rate.reshape(-1, rate.shape[-1]), axis=0), cap, out=out)
+    if threshold:  # the hinge: only the part above the threshold costs
+        np.subtract(worst, threshold, out=worst)
+        np.maximum(worst, 0.0, out=worst)
     return np.negative(worst, out=worst)
 
 
