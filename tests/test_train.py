@@ -231,3 +231,37 @@ def test_check_seeds_are_apart_from_training_seeds():
     training = {env_seed(s, ep) for s in range(3) for ep in range(5000)}
     checks = {check_seed(s, j) for s in range(3) for j in range(1, 50)}
     assert not training & checks and len(checks) == 3 * 49
+
+
+def test_criteria_check_scores_greedy_episodes_starts_on_criteria_1_to_5(monkeypatch):
+    """train.check_success = "criteria" runs the check's starts at once (record_batch): the same
+    episodes as greedy_episode's, scored on all of criteria 1-5, so it fails what "lanes" lets pass."""
+    from hybridlane.baselines import MobilIdmController
+    from hybridlane.experiments import criteria
+    from hybridlane.experiments.train import check_seed, criteria_check
+
+    cfg = with_overrides(preset("paper"), ["road.section_length=200"])
+    mobil = MobilIdmController(cfg)
+    seeds, perturb = [0, check_seed(3, 1), check_seed(3, 2)], [False, True, True]
+    checks = criteria_check(mobil, 1, cfg, seeds, perturb)
+    for c, s, p in zip(checks, seeds, perturb):
+        g = greedy_episode(mobil, 1, cfg, perturb=p, seed=s)
+        assert c["lanes"] == g["lanes"] == (2,) and c["ahead_of_v2"] is g["ahead_of_v2"] is True
+        assert c["return"] == pytest.approx(g["return"], rel=1e-12)
+        assert c["final_offset"] == pytest.approx(g["final_offset"], abs=1e-12)
+        assert c["success"] and g["success"]  # MOBIL+IDM passes criteria 1-5 in scenario 1
+    assert len({round(c["return"], 6) for c in checks}) == 3  # three different starts
+    monkeypatch.setattr(criteria, "LINGER_LIMIT_S", 1.0)  # MOBIL+IDM waits about 6 s before it crosses
+    strict = criteria_check(mobil, 1, cfg, seeds, perturb)
+    assert all(c["criteria"]["lanes"] and not c["criteria"]["no_lingering"] for c in strict)
+    assert not any(c["success"] for c in strict)
+
+
+def test_criteria_checks_in_training_leave_training_unchanged(tiny, tmp_path):
+    cfg = with_overrides(tiny, ["train.check_success=criteria", "train.check_episodes=3", "train.keep_best=true"])
+    rows = scalars(train(cfg, 1, "mpdqn", 5, tmp_path / "crit", episodes=8, progress=False))
+    plain = scalars(train(tiny, 1, "mpdqn", 5, tmp_path / "plain", episodes=8, progress=False))
+    assert [r["return"] for r in rows] == [r["return"] for r in plain]
+    checks = [r for r in rows if r["check_successes"] != ""]
+    assert len(checks) == 2 and all(0 <= int(r["check_successes"]) <= 3 for r in checks)
+    assert all(r["greedy_lanes"] for r in checks)

@@ -107,6 +107,12 @@ class TrainConfig:
         doc="the run's policy is the one of the check with the most successful episodes (a higher mean check "
             "return breaks ties, then the later check), not the last one; also written as best_policy.msgpack",
     )
+    check_success: str = param(
+        "lanes", "", "ours", choices=("lanes", "criteria"),
+        doc="what makes a check episode a success: lanes = safe, the expected lane changes, ending centred in the "
+            "ideal lane; criteria = all of issue 4's per-episode criteria 1-5 (experiments/criteria.py: also no "
+            "lingering, not alongside V2, the settled time gap in scenarios 2 and 4), the episodes run at once",
+    )
     success_offset: float = param(
         0.3, "m", "issue 4 criterion", lo=0.0, lo_open=True,
         doc="greedy success: the ego ends within this lateral distance of the ideal lane's centre",

@@ -19,7 +19,10 @@ tensorboardX is installed.
 
 A greedy unperturbed episode every ``train.eval_every`` episodes gives ``greedy_success``:
 no collision or boundary exit, the expected lane changes (``EXPECTED_LANES``), and the
-episode ends in the ideal lane within ``train.success_offset`` of its centre.
+episode ends in the ideal lane within ``train.success_offset`` of its centre
+(``train.check_success = "lanes"``), or all of issue 4's criteria 1-5 hold on it
+(``"criteria"``, ``criteria_check``). ``train.check_episodes`` adds perturbed starts to
+each check, and ``train.keep_best`` keeps the policy of the check with the most successes.
 """
 
 from __future__ import annotations
@@ -109,6 +112,31 @@ def greedy_episode(controller, scenario: int, cfg: Config, perturb: bool = False
         "final_ideal_lane": int(info["ideal_lane"]), "ahead_of_v2": ahead, "linger_s": linger,
     }
     out["success"] = episode_success(out, scenario, cfg)
+    return out
+
+
+def criteria_check(controller, scenario: int, cfg: Config, seeds: list[int], perturb: list[bool]) -> list[dict]:
+    """``train.check_success = "criteria"``: the check's episodes at once (``record.record_batch``, the
+    same starts as ``greedy_episode``'s), each scored on criteria 1-5 (``criteria.episode_checks``).
+
+    Each summary has ``greedy_episode``'s keys that the scalars and ``check_score`` use; ``success``
+    is every criterion that applies to the scenario holding, and ``criteria`` the full checks.
+    """
+    from hybridlane.experiments.criteria import EPISODE_CRITERIA, episode_checks
+    from hybridlane.experiments.record import record_batch
+
+    out = []
+    for table in record_batch(cfg, scenario, controller, seeds, perturb):
+        c = episode_checks(table, scenario, cfg)
+        relation = c["v2_relation"]
+        out.append({
+            "return": float(np.nansum(table["reward_total"])), "collision": c["collision"],
+            "boundary_exit": c["boundary_exit"], "lanes": c["lanes_entered"], "change_times": c["change_times"],
+            "final_offset": c["final_offset"], "final_lane": c["final_lane"],
+            "final_ideal_lane": c["final_ideal_lane"], "ahead_of_v2": None if relation is None else relation == "ahead",
+            "linger_s": c["linger_s"], "success": all(c[name] is not False for name in EPISODE_CRITERIA),
+            "criteria": c,
+        })
     return out
 
 
@@ -320,9 +348,14 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             greedy = None
             if counters["episode"] // tc.eval_every > ep0 // tc.eval_every or counters["episode"] == total_episodes:
                 live = Policy(cfg, state.actor, state.critic, scenario, algo, counters["episode"], agent=agent)
-                greedy = greedy_episode(live, scenario, cfg)
-                checks = [greedy] + [greedy_episode(live, scenario, cfg, perturb=True, seed=check_seed(seed, j))
-                                     for j in range(1, tc.check_episodes)]
+                if tc.check_success == "criteria":
+                    checks = criteria_check(live, scenario, cfg, [0] + [check_seed(seed, j) for j in range(1, tc.check_episodes)],
+                                            [False] + [True] * (tc.check_episodes - 1))
+                else:
+                    checks = [greedy_episode(live, scenario, cfg)] + [
+                        greedy_episode(live, scenario, cfg, perturb=True, seed=check_seed(seed, j))
+                        for j in range(1, tc.check_episodes)]
+                greedy = checks[0]
                 greedy["check_score"] = check_score(checks)
                 last_success = (int(greedy["success"]) if tc.check_episodes == 1
                                 else f"{greedy['check_score'][0]}/{tc.check_episodes}")
