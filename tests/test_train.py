@@ -265,3 +265,23 @@ def test_criteria_checks_in_training_leave_training_unchanged(tiny, tmp_path):
     checks = [r for r in rows if r["check_successes"] != ""]
     assert len(checks) == 2 and all(0 <= int(r["check_successes"]) <= 3 for r in checks)
     assert all(r["greedy_lanes"] for r in checks)
+
+
+def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
+    """train.init_policy loads a policy's actor and critic: with no update made (learning_starts beyond
+    the run) the run's policy is that policy; a policy of another shape or algorithm is a UsageError."""
+    first = train(tiny, 1, "mpdqn", 5, tmp_path / "first", episodes=8, progress=False)
+    frozen = with_overrides(tiny, [f"train.init_policy={first}", "agent.learning_starts=100000"])
+    second = train(frozen, 1, "mpdqn", 6, tmp_path / "second", episodes=4, progress=False)
+    a, b = load_policy(first), load_policy(second)
+    for x, y in zip(leaves((a.actor_params, a.critic_params)), leaves((b.actor_params, b.critic_params))):
+        np.testing.assert_array_equal(x, y)
+    scratch = load_policy(train(with_overrides(tiny, ["agent.learning_starts=100000"]), 1, "mpdqn", 6,
+                                tmp_path / "scratch", episodes=4, progress=False))
+    assert not np.array_equal(leaves(scratch.actor_params)[0], leaves(a.actor_params)[0])
+    wider = with_overrides(tiny, [f"train.init_policy={first}", "agent.hidden_size=32"])
+    with pytest.raises(UsageError, match="does not match"):
+        train(wider, 1, "mpdqn", 6, tmp_path / "wider", episodes=4, progress=False)
+    with pytest.raises(UsageError, match="agent.algo"):
+        train(with_overrides(tiny, [f"train.init_policy={first}"]), 1, "pdqn", 6, tmp_path / "algo", episodes=4,
+              progress=False)

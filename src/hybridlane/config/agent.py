@@ -107,6 +107,12 @@ class TrainConfig:
         doc="the run's policy is the one of the check with the most successful episodes (a higher mean check "
             "return breaks ties, then the later check), not the last one; also written as best_policy.msgpack",
     )
+    init_policy: str = param(
+        "", "", "ours",
+        doc="start the actor and critic (and their targets) from this trained policy (a run directory, a "
+            "policy file or pretrained:sN) instead of at random: fine-tuning under a changed reward; the optimiser "
+            "and the replay buffer start empty; \"\" starts from scratch",
+    )
     check_success: str = param(
         "lanes", "", "ours", choices=("lanes", "criteria"),
         doc="what makes a check episode a success: lanes = safe, the expected lane changes, ending centred in the "

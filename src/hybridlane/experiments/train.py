@@ -246,6 +246,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     agent = build_agent(cfg)
     tc = cfg.train
     state = agent.init(jax.random.key(seed))
+    if tc.init_policy and not resume:
+        state = _initial_networks(state, cfg, tc.init_policy)
     buffer = ReplayBuffer(cfg.agent.replay_size)
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0}
     if resume:
@@ -404,6 +406,26 @@ def _to_state_dict(state) -> dict:
     from flax import serialization
 
     return serialization.to_state_dict(state)
+
+
+def _initial_networks(state, cfg: Config, spec: str):
+    """``train.init_policy``: the training state with the online and target networks of a trained policy."""
+    import jax
+
+    from hybridlane.agents.checkpoint import restore_tree
+    from hybridlane.agents.policy import load_policy
+
+    policy = load_policy(spec)
+    theirs, ours = policy.config, cfg
+    for name, a, b in (("agent.algo", policy.algo, ours.agent.algo),
+                       ("observation.normalize", theirs.observation.normalize, ours.observation.normalize),
+                       ("dynamics.decision_steps", theirs.dynamics.decision_steps, ours.dynamics.decision_steps)):
+        if a != b:
+            raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")
+    actor = restore_tree(state.actor, jax.device_get(policy.actor_params), "the policy's actor", Path(spec))
+    critic = restore_tree(state.critic, jax.device_get(policy.critic_params), "the policy's critic", Path(spec))
+    actor, critic = jax.tree.map(jax.numpy.asarray, actor), jax.tree.map(jax.numpy.asarray, critic)
+    return state._replace(actor=actor, critic=critic, actor_target=actor, critic_target=critic)
 
 
 def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, path: Path) -> None:
