@@ -279,6 +279,10 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
     scratch = load_policy(train(with_overrides(tiny, ["agent.learning_starts=100000"]), 1, "mpdqn", 6,
                                 tmp_path / "scratch", episodes=4, progress=False))
     assert not np.array_equal(leaves(scratch.actor_params)[0], leaves(a.actor_params)[0])
+    # fine-tuning with updates (the update donates the online and the target networks)
+    tuned = load_policy(train(with_overrides(tiny, [f"train.init_policy={first}"]), 1, "mpdqn", 6,
+                              tmp_path / "tuned", episodes=8, progress=False))
+    assert not np.array_equal(leaves(tuned.actor_params)[0], leaves(a.actor_params)[0])
     wider = with_overrides(tiny, [f"train.init_policy={first}", "agent.hidden_size=32"])
     with pytest.raises(UsageError, match="does not match"):
         train(wider, 1, "mpdqn", 6, tmp_path / "wider", episodes=4, progress=False)

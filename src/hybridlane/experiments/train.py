@@ -424,8 +424,9 @@ def _initial_networks(state, cfg: Config, spec: str):
             raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")
     actor = restore_tree(state.actor, jax.device_get(policy.actor_params), "the policy's actor", Path(spec))
     critic = restore_tree(state.critic, jax.device_get(policy.critic_params), "the policy's critic", Path(spec))
-    actor, critic = jax.tree.map(jax.numpy.asarray, actor), jax.tree.map(jax.numpy.asarray, critic)
-    return state._replace(actor=actor, critic=critic, actor_target=actor, critic_target=critic)
+    own = lambda tree: jax.tree.map(lambda a: jax.numpy.array(a, copy=True), tree)  # noqa: E731
+    # the update donates its state: online and target networks must not share buffers
+    return state._replace(actor=own(actor), critic=own(critic), actor_target=own(actor), critic_target=own(critic))
 
 
 def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, path: Path) -> None:
