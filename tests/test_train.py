@@ -265,6 +265,16 @@ def test_criteria_checks_in_training_leave_training_unchanged(tiny, tmp_path):
     checks = [r for r in rows if r["check_successes"] != ""]
     assert len(checks) == 2 and all(0 <= int(r["check_successes"]) <= 3 for r in checks)
     assert all(r["greedy_lanes"] for r in checks)
+    assert all(float(r["check_comfort"]) >= 0 and float(r["check_max_inverse_ttc"]) >= 0 for r in checks)
+    assert all(r["check_comfort"] == "" for r in plain)  # lanes checks do not measure it
+    # resumed in two halves: the same kept policy (the stored score has criterion 6's margin too)
+    from hybridlane.agents.checkpoint import POLICY_FORMAT, read_msgpack
+
+    half = train(cfg, 1, "mpdqn", 5, tmp_path / "half", episodes=4, progress=False)
+    half = train(cfg, 1, "mpdqn", 5, half, episodes=8, resume=True, progress=False)
+    assert scalars(half) == rows
+    episode = read_msgpack(tmp_path / "crit" / "policy.msgpack", POLICY_FORMAT)["episode"]
+    assert read_msgpack(half / "policy.msgpack", POLICY_FORMAT)["episode"] == episode
 
 
 def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
@@ -289,3 +299,39 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
     with pytest.raises(UsageError, match="agent.algo"):
         train(with_overrides(tiny, [f"train.init_policy={first}"]), 1, "pdqn", 6, tmp_path / "algo", episodes=4,
               progress=False)
+
+
+def test_comparison_margin_and_the_criteria_score():
+    from hybridlane.experiments.train import check_score, comparison_margin
+
+    baseline = {"comfort": 0.6, "max_inverse_ttc": 0.05}
+    checks = [{"success": True, "return": -10.0, "comfort": 0.2, "max_inverse_ttc": 0.05},
+              {"success": False, "return": -30.0, "comfort": 0.4, "max_inverse_ttc": 0.15}]
+    assert comparison_margin(checks, baseline) == pytest.approx(2.0)  # max(0.3 / 0.6, 0.1 / 0.05)
+    assert check_score(checks) == (1, -20.0)
+    assert check_score(checks, baseline) == (1, pytest.approx(-2.0), -20.0)
+    smoother = [dict(c, comfort=0.1, max_inverse_ttc=0.01, **{"return": -99.0}) for c in checks]
+    assert check_score(smoother, baseline) > check_score(checks, baseline)  # equal successes: nearer MOBIL+IDM wins
+    assert check_score(checks) > check_score(smoother)  # the return decides without a baseline
+    more = [dict(checks[0]), dict(checks[0])]
+    assert check_score(more, baseline) > check_score(smoother, baseline)  # successes come first
+
+
+def test_check_baseline_is_mobil_idm_at_its_own_decision_step():
+    """The checks' MOBIL+IDM reference runs at its 0.1 s step whatever the run's decision step, and
+    agrees with the single-environment recording of the same start."""
+    from hybridlane.baselines import MobilIdmController
+    from hybridlane.envs.lane_change import LaneChangeEnv
+    from hybridlane.experiments import metrics
+    from hybridlane.experiments.record import record_episode
+    from hybridlane.experiments.train import check_baseline, check_seed
+
+    cfg = with_overrides(preset("default"), ["road.section_length=200"])
+    assert cfg.dynamics.decision_steps == 5
+    paper = with_overrides(cfg, ["dynamics.decision_steps=1"])
+    seeds, perturb = [0, check_seed(0, 1)], [False, True]
+    tables = [record_episode(LaneChangeEnv(1, paper), MobilIdmController(paper), s, p) for s, p in zip(seeds, perturb)]
+    got = check_baseline(1, cfg, seeds, perturb)
+    assert got["comfort"] == pytest.approx(np.mean([metrics.comfort(t) for t in tables]), rel=1e-12)
+    assert got["max_inverse_ttc"] == pytest.approx(np.mean([metrics.max_inverse_ttc(t, paper) for t in tables]), rel=1e-12)
+    assert 0.05 < got["max_inverse_ttc"] < 0.5 and got["comfort"] > 0.05

@@ -123,6 +123,7 @@ def criteria_check(controller, scenario: int, cfg: Config, seeds: list[int], per
     is every criterion that applies to the scenario holding, and ``criteria`` the full checks.
     """
     from hybridlane.experiments.criteria import EPISODE_CRITERIA, episode_checks
+    from hybridlane.experiments.metrics import comfort, max_inverse_ttc
     from hybridlane.experiments.record import record_batch
 
     out = []
@@ -130,6 +131,7 @@ def criteria_check(controller, scenario: int, cfg: Config, seeds: list[int], per
         c = episode_checks(table, scenario, cfg)
         relation = c["v2_relation"]
         out.append({
+            "comfort": comfort(table), "max_inverse_ttc": max_inverse_ttc(table, cfg),
             "return": float(np.nansum(table["reward_total"])), "collision": c["collision"],
             "boundary_exit": c["boundary_exit"], "lanes": c["lanes_entered"], "change_times": c["change_times"],
             "final_offset": c["final_offset"], "final_lane": c["final_lane"],
@@ -138,6 +140,27 @@ def criteria_check(controller, scenario: int, cfg: Config, seeds: list[int], per
             "criteria": c,
         })
     return out
+
+
+def check_baseline(scenario: int, cfg: Config, seeds: list[int], perturb: list[bool]) -> dict[str, float]:
+    """MOBIL+IDM's mean comfort C (Eq. 29) and mean maximum inverse TTC (Eq. 30) on the check's starts:
+    criterion 6's reference, measured once per run for ``train.check_success = "criteria"``."""
+    from hybridlane.baselines import MobilIdmController
+    from hybridlane.experiments.evaluate import evaluation_config
+    from hybridlane.experiments.metrics import comfort, max_inverse_ttc
+    from hybridlane.experiments.record import record_batch
+
+    mobil = MobilIdmController(cfg)
+    base_cfg = evaluation_config(mobil, cfg)
+    tables = record_batch(base_cfg, scenario, mobil, seeds, perturb)
+    return {"comfort": float(np.mean([comfort(t) for t in tables])),
+            "max_inverse_ttc": float(np.mean([max_inverse_ttc(t, base_cfg) for t in tables]))}
+
+
+def comparison_margin(checks: list[dict[str, Any]], baseline: dict[str, float]) -> float:
+    """Criterion 6's margin: the larger of the check's mean C and mean maximum inverse TTC, each as a
+    multiple of MOBIL+IDM's on the same starts; below 1 when the policy is below MOBIL+IDM on both."""
+    return max(float(np.mean([c[name] for c in checks])) / baseline[name] for name in ("comfort", "max_inverse_ttc"))
 
 
 def episode_success(summary: dict[str, Any], scenario: int, cfg: Config) -> bool:
@@ -178,9 +201,14 @@ def check_seed(seed: int, j: int) -> int:
     return env_seed(seed, CHECK_STREAM + j)
 
 
-def check_score(checks: list[dict[str, Any]]) -> tuple[int, float]:
-    """A check's score for ``train.keep_best``: (successful episodes, mean return); larger is better."""
-    return sum(bool(c["success"]) for c in checks), float(np.mean([c["return"] for c in checks]))
+def check_score(checks: list[dict[str, Any]], baseline: dict[str, float] | None = None) -> tuple:
+    """A check's score for ``train.keep_best``, larger is better: (successful episodes, mean return); with
+    criteria checks' ``baseline`` (``check_baseline``), (successes, minus criterion 6's margin, mean return),
+    so that of two checks with as many successes the one nearer MOBIL+IDM's C and inverse TTC wins."""
+    successes, mean_return = sum(bool(c["success"]) for c in checks), float(np.mean([c["return"] for c in checks]))
+    if baseline is None:
+        return successes, mean_return
+    return successes, -comparison_margin(checks, baseline), mean_return
 
 
 class _Stop:
@@ -263,8 +291,11 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         counters = {key: type(value)(doc["counters"][key]) for key, value in counters.items()}
         rows = _read_rows(scalars_path, counters["episode"])
         if tc.keep_best and doc.get("best") and best_path.is_file():
-            best = {"score": (int(doc["best"]["successes"]), float(doc["best"]["mean_return"])),
-                    "payload": read_msgpack(best_path, POLICY_FORMAT)}
+            stored = doc["best"]
+            raw = stored.get("score", [stored["successes"], stored["mean_return"]])
+            raw = [raw[key] for key in sorted(raw, key=int)] if isinstance(raw, dict) else list(raw)  # msgpack: {"0": ..}
+            score = (int(raw[0]), *map(float, raw[1:]))
+            best = {"score": score, "payload": read_msgpack(best_path, POLICY_FORMAT)}
     else:
         if ckpt_path.exists() or scalars_path.exists():
             raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --out")
@@ -276,6 +307,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     atomic_write_bytes(run_dir / "run.json", (json.dumps(run_info, indent=2) + "\n").encode())
     writer = _ScalarWriter(scalars_path, rows, run_dir)
 
+    check_starts = ([0] + [check_seed(seed, j) for j in range(1, tc.check_episodes)],
+                    [False] + [True] * (tc.check_episodes - 1))
+    baseline = check_baseline(scenario, cfg, *check_starts) if tc.check_success == "criteria" else None
     e = tc.num_envs
     env = LaneChangeVectorEnv(e, scenario, cfg)
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
@@ -287,8 +321,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
 
     def save() -> None:
         payload = policy_payload(cfg, state, scenario, counters["episode"])
-        best_doc = None if best is None else {"successes": best["score"][0], "mean_return": best["score"][1],
-                                              "episode": best["payload"]["episode"]}
+        best_doc = None if best is None else {"successes": best["score"][0], "mean_return": best["score"][-1],
+                                              "score": list(best["score"]), "episode": best["payload"]["episode"]}
         write_msgpack(ckpt_path, CHECKPOINT_FORMAT, {
             "policy": payload, "train_state": jax.device_get(_to_state_dict(state)), "replay": buffer.state_dict(),
             "counters": counters, "run": run_info, "best": best_doc,
@@ -351,14 +385,13 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             if counters["episode"] // tc.eval_every > ep0 // tc.eval_every or counters["episode"] == total_episodes:
                 live = Policy(cfg, state.actor, state.critic, scenario, algo, counters["episode"], agent=agent)
                 if tc.check_success == "criteria":
-                    checks = criteria_check(live, scenario, cfg, [0] + [check_seed(seed, j) for j in range(1, tc.check_episodes)],
-                                            [False] + [True] * (tc.check_episodes - 1))
+                    checks = criteria_check(live, scenario, cfg, *check_starts)
                 else:
-                    checks = [greedy_episode(live, scenario, cfg)] + [
-                        greedy_episode(live, scenario, cfg, perturb=True, seed=check_seed(seed, j))
-                        for j in range(1, tc.check_episodes)]
+                    checks = [greedy_episode(live, scenario, cfg, perturb=p, seed=s) for s, p in zip(*check_starts)]
                 greedy = checks[0]
-                greedy["check_score"] = check_score(checks)
+                greedy["check_score"] = check_score(checks, baseline)
+                if baseline is not None:
+                    greedy["check_metrics"] = {name: float(np.mean([c[name] for c in checks])) for name in baseline}
                 last_success = (int(greedy["success"]) if tc.check_episodes == 1
                                 else f"{greedy['check_score'][0]}/{tc.check_episodes}")
                 if tc.keep_best and (best is None or greedy["check_score"] >= best["score"]):
@@ -452,13 +485,16 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
 def _greedy_columns(greedy: dict | None) -> dict:
     if greedy is None:
         return {"greedy_success": "", "greedy_return": "", "greedy_lanes": "", "greedy_ahead_of_v2": "",
-                "greedy_linger_s": "", "greedy_final_offset": "", "check_successes": "", "check_mean_return": ""}
+                "greedy_linger_s": "", "greedy_final_offset": "", "check_successes": "", "check_mean_return": "",
+                "check_comfort": "", "check_max_inverse_ttc": ""}
     ahead = "" if greedy["ahead_of_v2"] is None else int(greedy["ahead_of_v2"])
-    successes, mean_return = greedy["check_score"]
+    score = greedy["check_score"]
+    metrics = greedy.get("check_metrics", {"comfort": "", "max_inverse_ttc": ""})
     return {"greedy_success": int(greedy["success"]), "greedy_return": greedy["return"],
             "greedy_lanes": "-".join(map(str, greedy["lanes"])) or "none", "greedy_ahead_of_v2": ahead,
             "greedy_linger_s": greedy["linger_s"], "greedy_final_offset": greedy["final_offset"],
-            "check_successes": successes, "check_mean_return": mean_return}
+            "check_successes": score[0], "check_mean_return": score[-1],
+            "check_comfort": metrics["comfort"], "check_max_inverse_ttc": metrics["max_inverse_ttc"]}
 
 
 def _read_rows(path: Path, upto: int) -> list[dict]:
