@@ -335,3 +335,45 @@ def test_check_baseline_is_mobil_idm_at_its_own_decision_step():
     assert got["comfort"] == pytest.approx(np.mean([metrics.comfort(t) for t in tables]), rel=1e-12)
     assert got["max_inverse_ttc"] == pytest.approx(np.mean([metrics.max_inverse_ttc(t, paper) for t in tables]), rel=1e-12)
     assert 0.05 < got["max_inverse_ttc"] < 0.5 and got["comfort"] > 0.05
+
+
+def test_refine_stages_of_a_config():
+    from hybridlane.experiments.train import refine_stages
+
+    assert refine_stages(preset("paper")) == []
+    cfg = with_overrides(preset("default"), ["refine.comfort_episodes=30", "refine.inverse_ttc_episodes=20",
+                                             "refine.comfort_weight=7", "refine.epsilon=0.1"])
+    (n1, c1, e1), (n2, c2, e2) = refine_stages(cfg)
+    assert (n1, e1, n2, e2) == ("comfort", 30, "inverse-ttc", 20)
+    assert c1.reward.weights.comfort == c2.reward.weights.comfort == 7.0
+    assert c1.reward.weights.inverse_ttc == 0.0 and c1.reward.inverse_ttc_threshold == 0.0
+    assert c2.reward.weights.inverse_ttc == 1000.0 and c2.reward.inverse_ttc_threshold == 0.08
+    for c in (c1, c2):
+        assert (c.agent.epsilon_start, c.agent.epsilon_end, c.agent.epsilon_decay_episodes) == (0.1, 0.1, 0)
+        assert refine_stages(c) == []  # a stage has no stages of its own
+        assert c.reward.weights.efficiency == cfg.reward.weights.efficiency and c.train == cfg.train
+    only = with_overrides(preset("default"), ["refine.inverse_ttc_episodes=5"])
+    assert [name for name, _, _ in refine_stages(only)] == ["inverse-ttc"]
+
+
+def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):
+    """Each stage is a run of its own that starts from the policy the stage before kept; a finished
+    chain is left as it is on resume; a longer stage resumes where it stopped."""
+    from hybridlane.experiments.train import final_run_dir, train_and_refine, training_done
+
+    cfg = with_overrides(tiny, ["refine.comfort_episodes=4", "refine.inverse_ttc_episodes=4"])
+    out = tmp_path / "run"
+    final = train_and_refine(cfg, 1, "mpdqn", 5, out, episodes=8, progress=False)
+    assert final == final_run_dir(cfg, out) == out / "refine-inverse-ttc" and training_done(cfg, 1, out, 8)
+    comfort, hinge = load_config(out / "refine-comfort" / "config.toml"), load_config(final / "config.toml")
+    assert comfort.train.init_policy == str(out) and hinge.train.init_policy == str(out / "refine-comfort")
+    assert comfort.reward.weights.comfort == 10.0 and hinge.reward.weights.inverse_ttc == 1000.0
+    assert len(scalars(out)) == 8 and len(scalars(out / "refine-comfort")) == len(scalars(final)) == 4
+    assert [r["epsilon"] for r in scalars(final)] == ["0.05"] * 4
+    before = scalars(final)
+    assert train_and_refine(cfg, 1, "mpdqn", 5, out, episodes=8, resume=True, progress=False) == final
+    assert scalars(final) == before  # nothing retrained
+    longer = with_overrides(cfg, ["refine.inverse_ttc_episodes=8"])
+    assert not training_done(longer, 1, out, 8)
+    train_and_refine(longer, 1, "mpdqn", 5, out, episodes=8, resume=True, progress=False)
+    assert scalars(final)[:4] == before and len(scalars(final)) == 8

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hybridlane.config.agent import AgentConfig, TrainConfig
+from hybridlane.config.agent import AgentConfig, RefineConfig, TrainConfig
 from hybridlane.config.baseline import BaselineConfig
 from hybridlane.config.env import (
     DynamicsConfig,
@@ -38,7 +38,7 @@ from hybridlane.config.fields import ConfigError, check_value, param, section
 
 __all__ = [
     "AgentConfig", "BaselineConfig", "Config", "ConfigError", "DynamicsConfig", "EpisodeConfig",
-    "ObservationConfig", "PRESETS", "RewardConfig", "RewardWeights", "RoadConfig", "TrafficConfig", "TrainConfig",
+    "ObservationConfig", "PRESETS", "RefineConfig", "RewardConfig", "RewardWeights", "RoadConfig", "TrafficConfig", "TrainConfig",
     "load_config", "param", "preset", "section", "to_dict", "to_flat_dict", "to_toml", "with_overrides",
 ]
 
@@ -54,6 +54,7 @@ class Config:
     baseline: BaselineConfig = section(BaselineConfig)
     agent: AgentConfig = section(AgentConfig)
     train: TrainConfig = section(TrainConfig)
+    refine: RefineConfig = section(RefineConfig)
 
     def __post_init__(self) -> None:
         _check_consistency(self)

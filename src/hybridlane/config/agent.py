@@ -123,3 +123,37 @@ class TrainConfig:
         0.3, "m", "issue 4 criterion", lo=0.0, lo_open=True,
         doc="greedy success: the ego ends within this lateral distance of the ideal lane's centre",
     )
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Ours: fine-tuning stages after training, under the evaluation's metrics (docs/agent.md, "Refining").
+
+    Each stage is a training run of its own (``run_dir/refine-<stage>``) that starts from the policy
+    the stage before kept (``train.init_policy``), with constant exploration ``epsilon``. Stage
+    ``comfort`` raises the comfort weight (Eq. 29's per-step quantity); stage ``inverse-ttc`` keeps it
+    and adds the inverse-TTC hinge (Eq. 30's). Trained from scratch under those weights the agent
+    learns to leave the road early (the exploratory actions' comfort cost beats the terminal penalty),
+    so the weights come after the manoeuvre is learned: a continuation, not a new reward.
+    """
+
+    comfort_episodes: int = param(
+        0, "episodes", "ours", lo=0, doc="episodes of the comfort stage; 0 = no such stage (the paper)",
+    )
+    inverse_ttc_episodes: int = param(
+        0, "episodes", "ours", lo=0, doc="episodes of the inverse-TTC stage; 0 = no such stage (the paper)",
+    )
+    comfort_weight: float = param(
+        10.0, "", "ours", lo=0.0, doc="reward.weights.comfort in both stages",
+    )
+    inverse_ttc_weight: float = param(
+        1000.0, "s", "ours", lo=0.0, doc="reward.weights.inverse_ttc in the inverse-TTC stage",
+    )
+    inverse_ttc_threshold: float = param(
+        0.08, "1/s", "ours: under MOBIL+IDM's 0.10 in every scenario", lo=0.0,
+        doc="reward.inverse_ttc_threshold in the inverse-TTC stage: only a time to collision under 12.5 s costs",
+    )
+    epsilon: float = param(
+        0.05, "", "Sec. 3, epsilon-greedy 0.05", lo=0.0, hi=1.0,
+        doc="constant epsilon of the stages (the policy already drives; no schedule)",
+    )

@@ -69,6 +69,7 @@ QUICK_TRAIN_EPISODES = {
     "paper": {1: 60, 2: 60, 3: 60, 4: 60},
 }
 QUICK_EVAL_EPISODES = 20
+QUICK_REFINE_EPISODES = 100  # per refine stage
 
 
 def label(algo: str, preset_name: str) -> str:
@@ -106,24 +107,24 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                 policies[(label(algo, "default"), scenario, seed)] = f"pretrained:s{scenario}"
     else:
         from hybridlane.agents.checkpoint import CHECKPOINT_NAME
-        from hybridlane.experiments.train import episode_budget, train
+        from hybridlane.experiments.train import episode_budget, final_run_dir, train_and_refine, training_done
 
         jobs = [(s, a, p, seed) for s in plan.scenarios for p in plan.presets
                 for a in _algos(plan, p) for seed in plan.seeds_for(p)]
         pending = []
         for i, (scenario, algo, preset_name, seed) in enumerate(jobs, 1):
-            cfg = _config(preset_name, plan.overrides)
+            cfg = _quick_refine(_config(preset_name, plan.overrides), plan)
             configs[label(algo, preset_name)] = cfg
             run_dir = _run_dir(out, scenario, algo, preset_name, seed)
             episodes = plan.episodes_for(preset_name, scenario) or episode_budget(cfg, scenario)
             what = f"scenario {scenario}, {algo}, preset {preset_name}, seed {seed}"
-            policies[(label(algo, preset_name), scenario, seed)] = str(run_dir)
-            if _episodes_done(run_dir) >= episodes:
+            policies[(label(algo, preset_name), scenario, seed)] = str(final_run_dir(cfg, run_dir))
+            if training_done(cfg, scenario, run_dir, episodes):
                 _stage(f"train {i}/{len(jobs)}: {what}: finished run reused")
             elif plan.jobs == 1:
                 _stage(f"train {i}/{len(jobs)}: {what}")
-                train(cfg, scenario, algo, seed, run_dir, episodes=episodes,
-                      resume=(run_dir / CHECKPOINT_NAME).exists(), progress=progress)
+                train_and_refine(cfg, scenario, algo, seed, run_dir, episodes=episodes,
+                                 resume=(run_dir / CHECKPOINT_NAME).exists(), progress=progress)
             else:
                 pending.append((what, (cfg, scenario, algo, seed, str(run_dir), episodes,
                                        (run_dir / CHECKPOINT_NAME).exists())))
@@ -194,17 +195,24 @@ def _episodes_note(out: Path, plan: Plan) -> str:
                         for seed in plan.seeds_for(preset_name)] for s in plan.scenarios}
             cells = "; ".join(f"scenario {s}: {', '.join(map(str, d))}" for s, d in done.items())
             lines.append(f"- {label(algo, preset_name)} (seeds {', '.join(map(str, plan.seeds_for(preset_name)))}): {cells}")
+            from hybridlane.experiments.train import refine_stages, stage_dir
+
+            for name, _, _ in refine_stages(_quick_refine(_config(preset_name, plan.overrides), plan)):
+                done = {s: [_episodes_done(stage_dir(_run_dir(out, s, algo, preset_name, seed), name))
+                            for seed in plan.seeds_for(preset_name)] for s in plan.scenarios}
+                cells = "; ".join(f"scenario {s}: {', '.join(map(str, d))}" for s, d in done.items())
+                lines.append(f"  - then refine stage `{name}` (docs/agent.md): {cells}")
     return "\n".join(lines)
 
 
 def _train_job(job: tuple) -> None:
     """One training run in a worker process (``--jobs``); XLA on one thread, no progress bar."""
-    from hybridlane.experiments.train import prepare_jax, train
+    from hybridlane.experiments.train import prepare_jax, train_and_refine
 
     prepare_jax()
 
     cfg, scenario, algo, seed, run_dir, episodes, resume = job
-    train(cfg, scenario, algo, seed, Path(run_dir), episodes=episodes, resume=resume, progress=False)
+    train_and_refine(cfg, scenario, algo, seed, Path(run_dir), episodes=episodes, resume=resume, progress=False)
 
 
 def _train_in_parallel(pending: list[tuple[str, tuple]], jobs: int, progress: bool) -> None:
@@ -250,18 +258,27 @@ def _config(preset_name: str, overrides: tuple[str, ...]) -> Config:
     return with_overrides(preset(preset_name), overrides) if overrides else preset(preset_name)
 
 
+def _quick_refine(cfg: Config, plan: Plan) -> Config:
+    """Quick mode: refine stages of at most ``QUICK_REFINE_EPISODES`` episodes (the stages a config has)."""
+    if not plan.quick:
+        return cfg
+    import dataclasses
+
+    r = cfg.refine
+    return dataclasses.replace(cfg, refine=dataclasses.replace(
+        r, comfort_episodes=min(r.comfort_episodes, QUICK_REFINE_EPISODES),
+        inverse_ttc_episodes=min(r.inverse_ttc_episodes, QUICK_REFINE_EPISODES)))
+
+
 def _run_dir(out: Path, scenario: int, algo: str, preset_name: str, seed: int) -> Path:
     """Where a reproduction keeps one training run."""
     return out / "runs" / f"s{scenario}-{algo}-{preset_name}-seed{seed}"
 
 
 def _episodes_done(run_dir: Path) -> int:
-    """Episodes a run directory's scalars.csv records (0 when there is none)."""
-    path = run_dir / "scalars.csv"
-    if not path.exists():
-        return 0
-    with path.open() as fh:
-        return max(0, sum(1 for line in fh if line.strip()) - 1)
+    from hybridlane.experiments.train import episodes_done
+
+    return episodes_done(run_dir)
 
 
 def _training_curves(out: Path, plan: Plan) -> dict[int, dict[str, list[Path]]]:

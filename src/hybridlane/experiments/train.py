@@ -51,7 +51,10 @@ HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 EXPECTED_LANES: dict[int, tuple[int, ...]] = {1: (2,), 2: (2,), 3: (2, 1), 4: (2,)}
 V2_INDEX = 2  # Table 3's V2 (lane 2, level with the ego at t = 0) in every scenario
 # Config fields that may differ between a run and its resumption (they do not change the learning).
-RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every"}
+# Fields a resumed run may change: budgets and intervals, where the networks start (used at the start
+# only), and the refine section (it shapes the stages after this run, not this run).
+RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
+                    "train.init_policy"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
 ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
@@ -441,6 +444,80 @@ def _to_state_dict(state) -> dict:
     return serialization.to_state_dict(state)
 
 
+# ---------------------------------------------------------------------------
+# Refining: fine-tuning stages after training (config section ``refine``)
+# ---------------------------------------------------------------------------
+def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
+    """The refine stages of a run's config, in order: (name, the stage's config, episodes).
+
+    A stage's config is the run's with constant ``refine.epsilon``, the stage's reward weights and no
+    stages of its own; ``train.init_policy`` is set by ``train_and_refine``."""
+    import dataclasses
+
+    from hybridlane.config import RefineConfig
+
+    r = cfg.refine
+    base = dataclasses.replace(cfg, refine=RefineConfig(), agent=dataclasses.replace(
+        cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0))
+    comfort = dataclasses.replace(base, reward=dataclasses.replace(
+        base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)))
+    hinge = dataclasses.replace(comfort, reward=dataclasses.replace(
+        comfort.reward, inverse_ttc_threshold=r.inverse_ttc_threshold,
+        weights=dataclasses.replace(comfort.reward.weights, inverse_ttc=r.inverse_ttc_weight)))
+    stages = [("comfort", comfort, r.comfort_episodes), ("inverse-ttc", hinge, r.inverse_ttc_episodes)]
+    return [stage for stage in stages if stage[2] > 0]
+
+
+def stage_dir(run_dir: str | Path, name: str) -> Path:
+    """Where a run keeps its refine stage ``name``."""
+    return Path(run_dir) / f"refine-{name}"
+
+
+def episodes_done(run_dir: str | Path) -> int:
+    """Episodes a run directory's scalars.csv records (0 when there is none)."""
+    path = Path(run_dir) / "scalars.csv"
+    if not path.exists():
+        return 0
+    with path.open() as fh:
+        return max(0, sum(1 for line in fh if line.strip()) - 1)
+
+
+def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
+    """The directory of the run's final policy: its last refine stage's, else its own."""
+    stages = refine_stages(cfg)
+    return stage_dir(run_dir, stages[-1][0]) if stages else Path(run_dir)
+
+
+def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int | None = None) -> bool:
+    """Whether the run and every refine stage of it have trained all their episodes."""
+    total = episode_budget(cfg, scenario) if episodes is None else int(episodes)
+    return episodes_done(run_dir) >= total and all(
+        episodes_done(stage_dir(run_dir, name)) >= n for name, _, n in refine_stages(cfg))
+
+
+def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Path,
+                     episodes: int | None = None, resume: bool = False, progress: bool = True) -> Path:
+    """``train``, then each refine stage (``refine_stages``) in ``stage_dir(out_dir, name)``, each from
+    the policy the one before kept; returns the directory of the final policy (``final_run_dir``).
+
+    With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes."""
+    import dataclasses
+
+    total = episode_budget(config, scenario) if episodes is None else int(episodes)
+    run_dir = Path(out_dir)
+    if not (resume and episodes_done(run_dir) >= total):
+        train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
+    previous = run_dir
+    for name, stage_cfg, n in refine_stages(config):
+        where = stage_dir(run_dir, name)
+        stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(stage_cfg.train, init_policy=str(previous)))
+        if episodes_done(where) < n:
+            started = (where / "checkpoint.msgpack").exists()
+            train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
+        previous = where
+    return previous
+
+
 def _initial_networks(state, cfg: Config, spec: str):
     """``train.init_policy``: the training state with the online and target networks of a trained policy."""
     import jax
@@ -474,7 +551,8 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
     except (KeyError, ConfigError, ValueError) as err:
         raise UsageError(f"{path}: the stored configuration cannot be read ({err})") from None
     old, new = to_flat_dict(stored), to_flat_dict(cfg)
-    diff = [k for k in sorted(set(old) | set(new)) if k not in RESUMABLE_FIELDS and old.get(k) != new.get(k)]
+    diff = [k for k in sorted(set(old) | set(new))
+            if k not in RESUMABLE_FIELDS and not k.startswith("refine.") and old.get(k) != new.get(k)]
     if diff:
         first = diff[0]
         raise UsageError(f"{path}: the checkpoint's config differs from the requested one at {first} "
@@ -610,7 +688,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = load_config(stored)  # resume with the run's own config
     else:
         cfg = with_overrides(load_config(args.config, args.preset), args.set)
-    run_dir = train(cfg, args.scenario, args.algo or cfg.agent.algo, args.seed, args.out, episodes=args.episodes,
-                    resume=args.resume, progress=not args.no_progress)
+    run_dir = train_and_refine(cfg, args.scenario, args.algo or cfg.agent.algo, args.seed, args.out,
+                               episodes=args.episodes, resume=args.resume, progress=not args.no_progress)
     print(run_dir)
     return 0
