@@ -309,7 +309,11 @@ def test_comparison_margin_and_the_criteria_score():
               {"success": False, "return": -30.0, "comfort": 0.4, "max_inverse_ttc": 0.15}]
     assert comparison_margin(checks, baseline) == pytest.approx(2.0)  # max(0.3 / 0.6, 0.1 / 0.05)
     assert check_score(checks) == (1, -20.0)
-    assert check_score(checks, baseline) == (1, pytest.approx(-2.0), -20.0)
+    for c, bad in zip(checks, (False, False)):
+        c.update(collision=bad, boundary_exit=bad)
+    assert check_score(checks, baseline) == (1, 2, pytest.approx(-2.0), -20.0)
+    exiting = [dict(c, boundary_exit=True, comfort=0.01, max_inverse_ttc=0.001) for c in checks]
+    assert check_score(checks, baseline) > check_score(exiting, baseline)  # safer first, then the margin
     smoother = [dict(c, comfort=0.1, max_inverse_ttc=0.01, **{"return": -99.0}) for c in checks]
     assert check_score(smoother, baseline) > check_score(checks, baseline)  # equal successes: nearer MOBIL+IDM wins
     assert check_score(checks) > check_score(smoother)  # the return decides without a baseline
@@ -377,3 +381,24 @@ def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):
     assert not training_done(longer, 1, out, 8)
     train_and_refine(longer, 1, "mpdqn", 5, out, episodes=8, resume=True, progress=False)
     assert scalars(final)[:4] == before and len(scalars(final)) == 8
+
+
+def test_a_fine_tune_keeps_its_starting_policy_unless_a_check_beats_it(tiny, tmp_path, monkeypatch):
+    """With train.init_policy and keep_best the starting networks are checked first (episode 0):
+    if no later check scores as high, the run's policy is the one it started from."""
+    from hybridlane.agents.checkpoint import POLICY_FORMAT, read_msgpack
+
+    first = train(tiny, 1, "mpdqn", 5, tmp_path / "first", episodes=8, progress=False)
+    scores = iter(range(100, 0, -1))  # every check scores lower than the one before
+    monkeypatch.setattr(train_module, "check_score", lambda checks, baseline=None: (next(scores), 0.0))
+    cfg = with_overrides(tiny, [f"train.init_policy={first}", "train.keep_best=true"])
+    tuned = train(cfg, 1, "mpdqn", 6, tmp_path / "tuned", episodes=8, progress=False)
+    assert read_msgpack(tuned / "policy.msgpack", POLICY_FORMAT)["episode"] == 0
+    start = load_policy(first)
+    for x, y in zip(leaves((start.actor_params, start.critic_params)),
+                    leaves((load_policy(tuned).actor_params, load_policy(tuned).critic_params))):
+        np.testing.assert_array_equal(x, y)
+    scores = iter(range(1, 100))  # every check beats the one before: the last is kept
+    monkeypatch.setattr(train_module, "check_score", lambda checks, baseline=None: (next(scores), 0.0))
+    later = train(cfg, 1, "mpdqn", 6, tmp_path / "later", episodes=8, progress=False)
+    assert read_msgpack(later / "policy.msgpack", POLICY_FORMAT)["episode"] == 8

@@ -206,12 +206,14 @@ def check_seed(seed: int, j: int) -> int:
 
 def check_score(checks: list[dict[str, Any]], baseline: dict[str, float] | None = None) -> tuple:
     """A check's score for ``train.keep_best``, larger is better: (successful episodes, mean return); with
-    criteria checks' ``baseline`` (``check_baseline``), (successes, minus criterion 6's margin, mean return),
-    so that of two checks with as many successes the one nearer MOBIL+IDM's C and inverse TTC wins."""
+    criteria checks' ``baseline`` (``check_baseline``), (successes, safe episodes, minus criterion 6's
+    margin, mean return): of two checks with as many successes the safer one wins, then the one nearer
+    MOBIL+IDM's C and inverse TTC (a policy that leaves the road early must not win on a low ITTC)."""
     successes, mean_return = sum(bool(c["success"]) for c in checks), float(np.mean([c["return"] for c in checks]))
     if baseline is None:
         return successes, mean_return
-    return successes, -comparison_margin(checks, baseline), mean_return
+    safe = sum(not (c["collision"] or c["boundary_exit"]) for c in checks)
+    return successes, safe, -comparison_margin(checks, baseline), mean_return
 
 
 class _Stop:
@@ -297,7 +299,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             stored = doc["best"]
             raw = stored.get("score", [stored["successes"], stored["mean_return"]])
             raw = [raw[key] for key in sorted(raw, key=int)] if isinstance(raw, dict) else list(raw)  # msgpack: {"0": ..}
-            score = (int(raw[0]), *map(float, raw[1:]))
+            score = (int(raw[0]), *(int(v) if isinstance(v, int) else float(v) for v in raw[1:]))
             best = {"score": score, "payload": read_msgpack(best_path, POLICY_FORMAT)}
     else:
         if ckpt_path.exists() or scalars_path.exists():
@@ -332,6 +334,26 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         })
         write_msgpack(policy_path, POLICY_FORMAT, payload if best is None else best["payload"])
 
+    def run_check(episode: int) -> dict[str, Any]:
+        """The check of the current networks; keeps them as the best when ``train.keep_best`` says so."""
+        nonlocal best
+        live = Policy(cfg, state.actor, state.critic, scenario, algo, episode, agent=agent)
+        if tc.check_success == "criteria":
+            checks = criteria_check(live, scenario, cfg, *check_starts)
+        else:
+            checks = [greedy_episode(live, scenario, cfg, perturb=p, seed=s) for s, p in zip(*check_starts)]
+        greedy = checks[0]
+        greedy["check_score"] = check_score(checks, baseline)
+        if baseline is not None:
+            greedy["check_metrics"] = {name: float(np.mean([c[name] for c in checks])) for name in baseline}
+        if tc.keep_best and (best is None or greedy["check_score"] >= best["score"]):
+            best = {"score": greedy["check_score"],
+                    "payload": jax.device_get(policy_payload(cfg, state, scenario, episode))}
+            write_msgpack(best_path, POLICY_FORMAT, best["payload"])
+        return greedy
+
+    if tc.keep_best and tc.init_policy and not resume:
+        run_check(0)  # a fine-tune keeps its starting policy unless a check beats it
     bar = _progress(progress, total_episodes, counters["episode"])
     smoothed = float(rows[-1]["return"]) if rows else None
     last_success: Any = "-"
@@ -386,21 +408,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     for key in ("critic_loss", "actor_loss")}
             greedy = None
             if counters["episode"] // tc.eval_every > ep0 // tc.eval_every or counters["episode"] == total_episodes:
-                live = Policy(cfg, state.actor, state.critic, scenario, algo, counters["episode"], agent=agent)
-                if tc.check_success == "criteria":
-                    checks = criteria_check(live, scenario, cfg, *check_starts)
-                else:
-                    checks = [greedy_episode(live, scenario, cfg, perturb=p, seed=s) for s, p in zip(*check_starts)]
-                greedy = checks[0]
-                greedy["check_score"] = check_score(checks, baseline)
-                if baseline is not None:
-                    greedy["check_metrics"] = {name: float(np.mean([c[name] for c in checks])) for name in baseline}
+                greedy = run_check(counters["episode"])
                 last_success = (int(greedy["success"]) if tc.check_episodes == 1
                                 else f"{greedy['check_score'][0]}/{tc.check_episodes}")
-                if tc.keep_best and (best is None or greedy["check_score"] >= best["score"]):
-                    best = {"score": greedy["check_score"],
-                            "payload": jax.device_get(policy_payload(cfg, state, scenario, counters["episode"]))}
-                    write_msgpack(best_path, POLICY_FORMAT, best["payload"])
             wall = time.perf_counter() - wall0
             for i in range(n_active):
                 row = {
