@@ -64,9 +64,14 @@ def test_no_lingering_and_never_alongside_v2(results, name):
     assert crit["v2"]["holds"], crit["v2"]
 
 
-@pytest.mark.parametrize("name", SHIPPED)
-@pytest.mark.xfail(strict=True, reason="the shipped policies drive harder than MOBIL+IDM (docs/agent.md): "
-                   "even with the comfort term they accelerate and change lane faster, closing on V1 and V2")
+# The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/agent.md): trained under
+# `default` alone, they accelerate and change lane harder, closing on V1 and V2. s2 went through the
+# refine stages (MANIFEST.json) and is below MOBIL+IDM on both.
+BEHIND_MOBIL = {"s1", "s3", "s4"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
+    strict=True, reason="drives harder than MOBIL+IDM (docs/agent.md)")) if n in BEHIND_MOBIL else n for n in SHIPPED])
 def test_lower_comfort_and_inverse_ttc_than_mobil(results, name):
     comparison = results[int(name[1:])]["criteria"]["comparison"]
     assert comparison["holds"], comparison

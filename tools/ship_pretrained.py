@@ -1,6 +1,10 @@
 """Copy a finished training run's policy into the package as ``pretrained:sN``.
 
-    python tools/ship_pretrained.py RUN_DIR [--note TEXT]
+    python tools/ship_pretrained.py RUN_DIR [--note TEXT] [--set a.b=v ...]
+
+RUN_DIR may be a refine stage (``RUN/refine-<stage>``): its policy is shipped, and the run's
+own config (with ``--set`` overrides, e.g. the ``refine.*`` fields that made the stages) and
+episodes make the command, which trains the run and its stages again (``train_and_refine``).
 
 Writes ``src/hybridlane/pretrained/s{N}.msgpack`` (the run's policy.msgpack: networks and the
 exact config, no pickle) and records in ``src/hybridlane/pretrained/MANIFEST.json`` the run's
@@ -24,12 +28,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--note", default="", help="what is known about this policy (evaluation, caveats)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="a.b=v",
+                        help="an override of the run's config to record (repeatable)")
     args = parser.parse_args()
-    run = json.loads((args.run_dir / "run.json").read_text())
+    stage = args.run_dir.name[len("refine-"):] if args.run_dir.name.startswith("refine-") else None
+    base = args.run_dir.parent if stage else args.run_dir
+    run = json.loads((base / "run.json").read_text())
     scenario = int(run["scenario"])
     TARGET.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(args.run_dir / "policy.msgpack", TARGET / f"s{scenario}.msgpack")
-    shutil.copyfile(args.run_dir / "config.toml", TARGET / f"s{scenario}.toml")
+    from hybridlane.config import load_config, to_toml, with_overrides
+
+    cfg = with_overrides(load_config(base / "config.toml"), args.overrides)
+    (TARGET / f"s{scenario}.toml").write_text(to_toml(cfg))
+    if stage:
+        run = {**run, "refine_stage": stage}
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
     manifest_path = TARGET / "MANIFEST.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
