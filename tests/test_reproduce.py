@@ -126,3 +126,35 @@ def test_paper_seeds_sets_the_paper_preset_apart():
     assert plan_from_args(parser.parse_args(["--seeds", "2"])).seeds_for("paper") == (0, 1)
     plan = plan_from_args(parser.parse_args(["--paper-episodes", "500"]))
     assert plan.episodes_for("paper", 4) == 500 and plan.episodes_for("default", 4) is None  # None: the budget
+
+
+def test_refine_stages_are_trained_reused_and_evaluated(tmp_path, capsys, monkeypatch):
+    """With refine stages the reproduction trains them after each run, evaluates the last stage's
+    policy, reports the stages' episodes, and reuses the finished chain on a rerun; quick mode caps them."""
+    from hybridlane.experiments.reproduce import QUICK_REFINE_EPISODES, Plan, _quick_refine
+    from hybridlane.config import preset, with_overrides
+
+    from hybridlane.experiments import evaluate as evaluate_module
+
+    specs = []
+    real = evaluate_module.make_controller
+    monkeypatch.setattr(evaluate_module, "make_controller", lambda spec, *a: specs.append(spec) or real(spec, *a))
+    out = tmp_path / "refined"
+    argv = ["reproduce", "--out", str(out), "--scenarios", "1", "--presets", "default", "--episodes", "2",
+            "--eval-episodes", "1", "--jobs", "1", "--no-progress",
+            "--set", "refine.comfort_episodes=2", "--set", "refine.inverse_ttc_episodes=3"]
+    assert main(argv) == 0
+    run = out / "runs" / "s1-mpdqn-default-seed0"
+    assert len(_returns(run / "refine-comfort")) == 2 and len(_returns(run / "refine-inverse-ttc")) == 3
+    report = (out / "report.md").read_text()
+    assert "then refine stage `comfort`" in report and "then refine stage `inverse-ttc`" in report
+    assert specs == ["mobil-idm", str(run / "refine-inverse-ttc")]  # the last stage's policy is evaluated
+    capsys.readouterr()
+    before = (run / "refine-inverse-ttc" / "scalars.csv").stat().st_mtime_ns
+    assert main(argv) == 0
+    assert "finished run reused" in capsys.readouterr().err
+    assert (run / "refine-inverse-ttc" / "scalars.csv").stat().st_mtime_ns == before
+    cfg = with_overrides(preset("default"), ["refine.comfort_episodes=1000", "refine.inverse_ttc_episodes=0"])
+    quick = _quick_refine(cfg, Plan(quick=True))
+    assert (quick.refine.comfort_episodes, quick.refine.inverse_ttc_episodes) == (QUICK_REFINE_EPISODES, 0)
+    assert _quick_refine(cfg, Plan()) == cfg
