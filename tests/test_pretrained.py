@@ -65,9 +65,9 @@ def test_no_lingering_and_never_alongside_v2(results, name):
 
 
 # The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/agent.md): trained under
-# `default` alone, they accelerate and change lane harder, closing on V1 and V2. s2 went through the
-# refine stages (MANIFEST.json) and is below MOBIL+IDM on both.
-BEHIND_MOBIL = {"s1", "s3", "s4"}
+# `default` alone, they accelerate and change lane harder, closing on V1 and V2. s1 and s2 went through the
+# refine stages (MANIFEST.json) and are below MOBIL+IDM on both.
+BEHIND_MOBIL = {"s3", "s4"}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
