@@ -186,23 +186,32 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
 
 
 def _episodes_note(out: Path, plan: Plan) -> str:
-    """The training episodes each run actually did (its scalars.csv), for the report."""
+    """The training episodes each run (and each refine stage of it) actually did, from its scalars.csv."""
+    from hybridlane.experiments.train import refine_stages
+
     lines = [("Training episodes per run (from each run's scalars.csv; the paper's budget is 2000, 3000 for "
               "scenario 4):"), ""]
     for preset_name in plan.presets:
+        seeds = plan.seeds_for(preset_name)
         for algo in _algos(plan, preset_name):
-            done = {s: [_episodes_done(_run_dir(out, s, algo, preset_name, seed))
-                        for seed in plan.seeds_for(preset_name)] for s in plan.scenarios}
-            cells = "; ".join(f"scenario {s}: {', '.join(map(str, d))}" for s, d in done.items())
-            lines.append(f"- {label(algo, preset_name)} (seeds {', '.join(map(str, plan.seeds_for(preset_name)))}): {cells}")
-            from hybridlane.experiments.train import refine_stages, stage_dir
-
+            lines.append(f"- {label(algo, preset_name)} (seeds {', '.join(map(str, seeds))}): "
+                         f"{_episodes_cells(out, plan, algo, preset_name)}")
             for name, _, _ in refine_stages(_quick_refine(_config(preset_name, plan.overrides), plan)):
-                done = {s: [_episodes_done(stage_dir(_run_dir(out, s, algo, preset_name, seed), name))
-                            for seed in plan.seeds_for(preset_name)] for s in plan.scenarios}
-                cells = "; ".join(f"scenario {s}: {', '.join(map(str, d))}" for s, d in done.items())
-                lines.append(f"  - then refine stage `{name}` (docs/agent.md): {cells}")
+                lines.append(f"  - then refine stage `{name}` (docs/agent.md): "
+                             f"{_episodes_cells(out, plan, algo, preset_name, name)}")
     return "\n".join(lines)
+
+
+def _episodes_cells(out: Path, plan: Plan, algo: str, preset_name: str, stage: str | None = None) -> str:
+    """``scenario 1: 2000, 2000; scenario 2: ...``: the episodes of each seed's run, or of its refine ``stage``."""
+    from hybridlane.experiments.train import episodes_done, stage_dir
+
+    def where(scenario: int, seed: int) -> Path:
+        run = _run_dir(out, scenario, algo, preset_name, seed)
+        return run if stage is None else stage_dir(run, stage)
+
+    return "; ".join(f"scenario {s}: " + ", ".join(str(episodes_done(where(s, seed))) for seed in plan.seeds_for(preset_name))
+                     for s in plan.scenarios)
 
 
 def _train_job(job: tuple) -> None:
@@ -273,12 +282,6 @@ def _quick_refine(cfg: Config, plan: Plan) -> Config:
 def _run_dir(out: Path, scenario: int, algo: str, preset_name: str, seed: int) -> Path:
     """Where a reproduction keeps one training run."""
     return out / "runs" / f"s{scenario}-{algo}-{preset_name}-seed{seed}"
-
-
-def _episodes_done(run_dir: Path) -> int:
-    from hybridlane.experiments.train import episodes_done
-
-    return episodes_done(run_dir)
 
 
 def _training_curves(out: Path, plan: Plan) -> dict[int, dict[str, list[Path]]]:

@@ -513,6 +513,8 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes."""
     import dataclasses
 
+    from hybridlane.agents.checkpoint import CHECKPOINT_NAME
+
     total = episode_budget(config, scenario) if episodes is None else int(episodes)
     run_dir = Path(out_dir)
     if not (resume and episodes_done(run_dir) >= total):
@@ -522,7 +524,7 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
         where = stage_dir(run_dir, name)
         stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(stage_cfg.train, init_policy=str(previous)))
         if episodes_done(where) < n:
-            started = (where / "checkpoint.msgpack").exists()
+            started = (where / CHECKPOINT_NAME).exists()
             train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
         previous = where
     return previous
@@ -544,8 +546,9 @@ def _initial_networks(state, cfg: Config, spec: str):
             raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")
     actor = restore_tree(state.actor, jax.device_get(policy.actor_params), "the policy's actor", Path(spec))
     critic = restore_tree(state.critic, jax.device_get(policy.critic_params), "the policy's critic", Path(spec))
-    own = lambda tree: jax.tree.map(lambda a: jax.numpy.array(a, copy=True), tree)  # noqa: E731
-    # the update donates its state: online and target networks must not share buffers
+    def own(tree):  # the update donates its state: online and target networks must not share buffers
+        return jax.tree.map(lambda a: jax.numpy.array(a, copy=True), tree)
+
     return state._replace(actor=own(actor), critic=own(critic), actor_target=own(actor), critic_target=own(critic))
 
 
