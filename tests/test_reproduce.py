@@ -41,6 +41,7 @@ def test_report_has_the_agent_criteria(tiny_run):
 def test_report_gives_the_episodes_each_run_trained(tiny_run):
     text = (tiny_run / "report.md").read_text()
     assert "Training episodes per run" in text and "scenario 1: 2; scenario 3: 2" in text
+    assert "scenario 3 after starting from the scenario-1 policy of its seed" in text
 
 
 def test_table_has_a_row_per_scenario_and_controller(tiny_run):
@@ -63,6 +64,23 @@ def test_parallel_training_equals_one_run_at_a_time(tiny_run, tmp_path):
                  "--eval-episodes", "1", "--jobs", "1", "--no-progress"]) == 0
     (serial,) = (out / "runs").glob("s3-*-default-seed0")
     assert _returns(serial) == _returns(tiny_run / "runs" / serial.name)
+
+
+def test_scenario_3_starts_from_the_scenario_1_run_of_its_seed(tiny_run, tmp_path):
+    """`default` trains scenario 3 from the scenario-1 policy of the same seed (curriculum.scenario_3_from):
+    one at a time it takes the reproduction's own scenario-1 run; run beside it (--jobs 2) it trains the
+    same scenario-1 run in its from-s1/ first."""
+    from hybridlane.config import load_config
+
+    runs = tiny_run / "runs"
+    assert _returns(runs / "s3-mpdqn-default-seed0" / "from-s1") == _returns(runs / "s1-mpdqn-default-seed0")
+    assert not (runs / "s3-mpdqn-paper-seed0" / "from-s1").exists()  # the paper preset trains from scratch
+    out = tmp_path / "serial13"
+    assert main(["reproduce", "--out", str(out), "--scenarios", "1", "3", "--presets", "default", "--episodes", "2",
+                 "--eval-episodes", "1", "--jobs", "1", "--no-progress"]) == 0
+    s1, s3 = out / "runs" / "s1-mpdqn-default-seed0", out / "runs" / "s3-mpdqn-default-seed0"
+    assert not (s3 / "from-s1").exists() and load_config(s3 / "config.toml").train.init_policy == str(s1)
+    assert _returns(s3) == _returns(runs / "s3-mpdqn-default-seed0")
 
 
 def test_rerun_reuses_finished_runs(tiny_run, capsys):

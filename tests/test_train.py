@@ -207,7 +207,7 @@ def test_keep_best_keeps_the_best_checks_policy_and_survives_resume(tiny, tmp_pa
     the training itself is the same as without it; a resumed run keeps the best found before."""
     from hybridlane.agents.checkpoint import POLICY_FORMAT, read_msgpack
 
-    cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=3"])
+    cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=3", "train.check_success=lanes"])
     run = train(cfg, 1, "mpdqn", 5, tmp_path / "best", episodes=24, progress=False)
     rows = scalars(run)
     checks = [r for r in rows if r["check_successes"] != ""]
@@ -260,7 +260,8 @@ def test_criteria_check_scores_greedy_episodes_starts_on_criteria_1_to_5(monkeyp
 def test_criteria_checks_in_training_leave_training_unchanged(tiny, tmp_path):
     cfg = with_overrides(tiny, ["train.check_success=criteria", "train.check_episodes=3", "train.keep_best=true"])
     rows = scalars(train(cfg, 1, "mpdqn", 5, tmp_path / "crit", episodes=8, progress=False))
-    plain = scalars(train(tiny, 1, "mpdqn", 5, tmp_path / "plain", episodes=8, progress=False))
+    lanes = with_overrides(tiny, ["train.check_success=lanes", "train.check_episodes=1"])
+    plain = scalars(train(lanes, 1, "mpdqn", 5, tmp_path / "plain", episodes=8, progress=False))
     assert [r["return"] for r in rows] == [r["return"] for r in plain]
     checks = [r for r in rows if r["check_successes"] != ""]
     assert len(checks) == 2 and all(0 <= int(r["check_successes"]) <= 3 for r in checks)
@@ -381,6 +382,42 @@ def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):
     assert not training_done(longer, 1, out, 8)
     train_and_refine(longer, 1, "mpdqn", 5, out, episodes=8, resume=True, progress=False)
     assert scalars(final)[:4] == before and len(scalars(final)) == 8
+
+
+def test_curriculum_trains_scenario_3_from_a_scenario_1_policy(tiny, tmp_path):
+    """curriculum.scenario_3_from = 1: scenario 3's run starts from the final policy of a scenario-1 run
+    of the same config and seed (trained first in from-s1/, or a finished one given), with the
+    curriculum's epsilon and episodes; the scenario-1 run equals one trained on its own."""
+    from hybridlane.experiments.train import (
+        curriculum_dir, curriculum_source, episode_budget, train_and_refine, training_done,
+    )
+
+    cfg = with_overrides(tiny, ["curriculum.scenario_3_from=1", "curriculum.episodes=6",
+                                "curriculum.epsilon_start=0.5", "curriculum.epsilon_decay_episodes=4"])
+    assert [curriculum_source(cfg, s) for s in (1, 2, 3, 4)] == [0, 0, 1, 0] and curriculum_source(preset("paper"), 3) == 0
+    assert episode_budget(cfg, 3) == 6 and episode_budget(cfg, 1) == cfg.train.episodes
+    out = tmp_path / "s3"
+    final = train_and_refine(cfg, 3, "mpdqn", 5, out, progress=False, source_episodes=8)
+    source = curriculum_dir(out, 1)
+    assert final == out and training_done(cfg, 1, source, 8) and training_done(cfg, 3, out)
+    stored = load_config(out / "config.toml")
+    assert stored.train.init_policy == str(source) and load_config(source / "config.toml").train.init_policy == ""
+    # epsilon_at per round of num_envs = 4 episodes: 0.5 at episode 0, epsilon_end from episode 4
+    assert [float(r["epsilon"]) for r in scalars(out)] == pytest.approx([0.5] * 4 + [cfg.agent.epsilon_end] * 2)
+    alone = train(cfg, 1, "mpdqn", 5, tmp_path / "s1", episodes=8, progress=False)
+    assert scalars(alone) == scalars(source)  # the start is the scenario-1 run of this config and seed
+    # A finished scenario-1 run given as the source is used as it is: nothing is trained in from-s1/.
+    again = train_and_refine(cfg, 3, "mpdqn", 5, tmp_path / "s3b", progress=False, source_run=alone,
+                             source_episodes=8)
+    assert not curriculum_dir(again, 1).exists() and scalars(again) == scalars(out)
+    # A given train.init_policy is the start instead of the source's policy.
+    given = train_and_refine(with_overrides(cfg, [f"train.init_policy={alone}"]), 3, "mpdqn", 5, tmp_path / "s3c",
+                             progress=False)
+    assert not curriculum_dir(given, 1).exists() and scalars(given) == scalars(out)
+    # A finished chain is left as it is on resume; an existing run without resume is an error.
+    assert train_and_refine(cfg, 3, "mpdqn", 5, out, resume=True, progress=False, source_episodes=8) == out
+    with pytest.raises(UsageError, match="already holds a run"):
+        train_and_refine(cfg, 3, "mpdqn", 5, out, progress=False, source_episodes=8)
 
 
 def test_a_fine_tune_keeps_its_starting_policy_unless_a_check_beats_it(tiny, tmp_path, monkeypatch):

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hybridlane.config.agent import AgentConfig, RefineConfig, TrainConfig
+from hybridlane.config.agent import AgentConfig, CurriculumConfig, RefineConfig, TrainConfig
 from hybridlane.config.baseline import BaselineConfig
 from hybridlane.config.env import (
     DynamicsConfig,
@@ -37,7 +37,7 @@ from hybridlane.config.env import (
 from hybridlane.config.fields import ConfigError, check_value, param, section
 
 __all__ = [
-    "AgentConfig", "BaselineConfig", "Config", "ConfigError", "DynamicsConfig", "EpisodeConfig",
+    "AgentConfig", "BaselineConfig", "Config", "ConfigError", "CurriculumConfig", "DynamicsConfig", "EpisodeConfig",
     "ObservationConfig", "PRESETS", "RefineConfig", "RewardConfig", "RewardWeights", "RoadConfig", "TrafficConfig", "TrainConfig",
     "load_config", "param", "preset", "section", "to_dict", "to_flat_dict", "to_toml", "with_overrides",
 ]
@@ -55,6 +55,7 @@ class Config:
     agent: AgentConfig = section(AgentConfig)
     train: TrainConfig = section(TrainConfig)
     refine: RefineConfig = section(RefineConfig)
+    curriculum: CurriculumConfig = section(CurriculumConfig)
 
     def __post_init__(self) -> None:
         _check_consistency(self)
@@ -81,7 +82,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "agent": {"algo": "mpdqn", "gamma": 0.95, "epsilon_start": 1.0, "epsilon_end": 0.05, "epsilon_decay_episodes": 300},
         # docs/agent.md: trained on the one unperturbed start the policy fails the evaluation's perturbed
         # starts (scenario 2: 91 of 100 crash or leave the road); trained on perturbed starts, 0 of 100.
-        "train": {"perturb_starts": True},
+        # The last policy can be a worse one than training found (scenario 1 seed 1: 0 of 101 centred);
+        # keeping the check with most successes on criteria 1-5 over 11 starts gave 101/101 in 3 of 3 seeds.
+        "train": {"perturb_starts": True, "keep_best": True, "check_episodes": 11, "check_success": "criteria"},
+        # docs/agent.md: from scratch, scenario 3 merges behind V2 (0 of 3 seeds make both changes); started
+        # from the scenario-1 policy, which passes V2 first, 3 of 3 do.
+        "curriculum": {"scenario_3_from": 1},
     },
 }
 

@@ -157,3 +157,33 @@ class RefineConfig:
         0.05, "", "Sec. 3, epsilon-greedy 0.05", lo=0.0, hi=1.0,
         doc="constant epsilon of the stages (the policy already drives; no schedule)",
     )
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """Ours: scenario 3 trained from a policy trained on another scenario first (docs/agent.md, "A
+    curriculum for scenario 3").
+
+    Scenario 3 begins as scenario 1 does (the same ego, V1 and V2). Its second lane change pays only
+    after the first one was made ahead of V2, farther ahead than gamma's ~10 s horizon looks; trained
+    from scratch the agent merges behind V2, where Eq. 7's tie keeps lane 2 ideal and nothing asks for
+    the second change. Started from a scenario-1 policy, which passes V2 first, it learns both changes.
+    """
+
+    scenario_3_from: int = param(
+        0, "", "ours", choices=(0, 1, 2, 4),
+        doc="the scenario whose trained policy scenario 3 starts from (trained first, with this config and "
+            "seed, in the run's from-sN/ unless given); 0 = from scratch (the paper)",
+    )
+    episodes: int = param(
+        1000, "episodes", "ours", lo=1,
+        doc="scenario 3's training episodes after that start (the source scenario's own budget comes first)",
+    )
+    epsilon_start: float = param(
+        0.3, "", "ours", lo=0.0, hi=1.0,
+        doc="epsilon at scenario 3's first episode after that start, decaying to agent.epsilon_end: the "
+            "policy already drives, so less exploration than from scratch",
+    )
+    epsilon_decay_episodes: int = param(
+        200, "episodes", "ours", lo=0, doc="linear decay of that epsilon to agent.epsilon_end",
+    )

@@ -107,7 +107,9 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                 policies[(label(algo, "default"), scenario, seed)] = f"pretrained:s{scenario}"
     else:
         from hybridlane.agents.checkpoint import CHECKPOINT_NAME
-        from hybridlane.experiments.train import episode_budget, final_run_dir, train_and_refine, training_done
+        from hybridlane.experiments.train import (
+            curriculum_source, episode_budget, final_run_dir, train_and_refine, training_done,
+        )
 
         jobs = [(s, a, p, seed) for s in plan.scenarios for p in plan.presets
                 for a in _algos(plan, p) for seed in plan.seeds_for(p)]
@@ -119,15 +121,19 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
             episodes = plan.episodes_for(preset_name, scenario) or episode_budget(cfg, scenario)
             what = f"scenario {scenario}, {algo}, preset {preset_name}, seed {seed}"
             policies[(label(algo, preset_name), scenario, seed)] = str(final_run_dir(cfg, run_dir))
+            source = curriculum_source(cfg, scenario)  # this seed's run of that scenario is the start, if trained
+            source_run = _run_dir(out, source, algo, preset_name, seed) if source else None
+            source_episodes = (plan.episodes_for(preset_name, source) or episode_budget(cfg, source)) if source else None
             if training_done(cfg, scenario, run_dir, episodes):
                 _stage(f"train {i}/{len(jobs)}: {what}: finished run reused")
             elif plan.jobs == 1:
-                _stage(f"train {i}/{len(jobs)}: {what}")
+                _stage(f"train {i}/{len(jobs)}: {what}" + (f", from scenario {source}'s policy" if source else ""))
                 train_and_refine(cfg, scenario, algo, seed, run_dir, episodes=episodes,
-                                 resume=(run_dir / CHECKPOINT_NAME).exists(), progress=progress)
+                                 resume=(run_dir / CHECKPOINT_NAME).exists(), progress=progress,
+                                 source_run=source_run, source_episodes=source_episodes)
             else:
                 pending.append((what, (cfg, scenario, algo, seed, str(run_dir), episodes,
-                                       (run_dir / CHECKPOINT_NAME).exists())))
+                                       (run_dir / CHECKPOINT_NAME).exists(), source_run, source_episodes)))
         if pending:
             _train_in_parallel(pending, plan.jobs, progress)
     wall["train"] = time.perf_counter() - start
@@ -187,7 +193,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
 
 def _episodes_note(out: Path, plan: Plan) -> str:
     """The training episodes each run (and each refine stage of it) actually did, from its scalars.csv."""
-    from hybridlane.experiments.train import refine_stages
+    from hybridlane.experiments.train import curriculum_source, refine_stages
 
     lines = [("Training episodes per run (from each run's scalars.csv; the paper's budget is 2000, 3000 for "
               "scenario 4):"), ""]
@@ -196,6 +202,10 @@ def _episodes_note(out: Path, plan: Plan) -> str:
         for algo in _algos(plan, preset_name):
             lines.append(f"- {label(algo, preset_name)} (seeds {', '.join(map(str, seeds))}): "
                          f"{_episodes_cells(out, plan, algo, preset_name)}")
+            source = curriculum_source(_config(preset_name, plan.overrides), 3)
+            if source and 3 in plan.scenarios:
+                lines.append(f"  - scenario 3 after starting from the scenario-{source} policy of its seed "
+                             "(`curriculum.scenario_3_from`, docs/agent.md)")
             for name, _, _ in refine_stages(_quick_refine(_config(preset_name, plan.overrides), plan)):
                 lines.append(f"  - then refine stage `{name}` (docs/agent.md): "
                              f"{_episodes_cells(out, plan, algo, preset_name, name)}")
@@ -220,8 +230,9 @@ def _train_job(job: tuple) -> None:
 
     prepare_jax()
 
-    cfg, scenario, algo, seed, run_dir, episodes, resume = job
-    train_and_refine(cfg, scenario, algo, seed, Path(run_dir), episodes=episodes, resume=resume, progress=False)
+    cfg, scenario, algo, seed, run_dir, episodes, resume, source_run, source_episodes = job
+    train_and_refine(cfg, scenario, algo, seed, Path(run_dir), episodes=episodes, resume=resume, progress=False,
+                     source_run=source_run, source_episodes=source_episodes)
 
 
 def _train_in_parallel(pending: list[tuple[str, tuple]], jobs: int, progress: bool) -> None:

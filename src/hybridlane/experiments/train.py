@@ -178,8 +178,16 @@ def episode_success(summary: dict[str, Any], scenario: int, cfg: Config) -> bool
 # Training
 # ---------------------------------------------------------------------------
 def episode_budget(cfg: Config, scenario: int) -> int:
-    """The paper's training episodes for a scenario (Sec. 4.2.1: 2,000; 3,000 for scenario 4)."""
+    """The paper's training episodes for a scenario (Sec. 4.2.1: 2,000; 3,000 for scenario 4); a scenario
+    trained from another one's policy (``curriculum_source``) has ``curriculum.episodes`` after it."""
+    if curriculum_source(cfg, scenario):
+        return cfg.curriculum.episodes
     return cfg.train.episodes_scenario_4 if scenario == 4 else cfg.train.episodes
+
+
+def curriculum_source(cfg: Config, scenario: int) -> int:
+    """The scenario whose trained policy ``scenario`` starts from (``curriculum.scenario_3_from``); 0 = none."""
+    return cfg.curriculum.scenario_3_from if scenario == 3 else 0
 
 
 def epsilon_at(cfg: Config, episode: int) -> float:
@@ -492,6 +500,21 @@ def episodes_done(run_dir: str | Path) -> int:
         return max(0, sum(1 for line in fh if line.strip()) - 1)
 
 
+def curriculum_dir(run_dir: str | Path, source: int) -> Path:
+    """Where a run trains the scenario ``source`` it starts from (``curriculum_source``)."""
+    return Path(run_dir) / f"from-s{source}"
+
+
+def curriculum_config(cfg: Config, start_policy: str | Path) -> Config:
+    """The config of a run that starts from ``start_policy``: ``train.init_policy`` and the curriculum's epsilon."""
+    import dataclasses
+
+    c = cfg.curriculum
+    return dataclasses.replace(
+        cfg, train=dataclasses.replace(cfg.train, init_policy=str(start_policy)),
+        agent=dataclasses.replace(cfg.agent, epsilon_start=c.epsilon_start, epsilon_decay_episodes=c.epsilon_decay_episodes))
+
+
 def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
     """The directory of the run's final policy: its last refine stage's, else its own."""
     stages = refine_stages(cfg)
@@ -506,10 +529,15 @@ def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int
 
 
 def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Path,
-                     episodes: int | None = None, resume: bool = False, progress: bool = True) -> Path:
+                     episodes: int | None = None, resume: bool = False, progress: bool = True,
+                     source_run: str | Path | None = None, source_episodes: int | None = None) -> Path:
     """``train``, then each refine stage (``refine_stages``) in ``stage_dir(out_dir, name)``, each from
     the policy the one before kept; returns the directory of the final policy (``final_run_dir``).
 
+    A scenario with a ``curriculum_source`` starts from that scenario's final policy: ``source_run``'s
+    when it is a finished run of this config and seed (``source_episodes`` long), else one trained first
+    in ``curriculum_dir(out_dir, source)``; a ``train.init_policy`` in ``config`` is the start instead.
+    ``episodes`` is the scenario's own training, not the source's.
     With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes."""
     import dataclasses
 
@@ -517,6 +545,19 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
 
     total = episode_budget(config, scenario) if episodes is None else int(episodes)
     run_dir = Path(out_dir)
+    source = curriculum_source(config, scenario)
+    if source:
+        if not resume and ((run_dir / CHECKPOINT_NAME).exists() or (run_dir / "scalars.csv").exists()):
+            raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --out")
+        start = config.train.init_policy  # a given start (or a resumed run's own) replaces the source's
+        if not start:
+            if source_run is None or not training_done(config, source, source_run, source_episodes):
+                source_run = curriculum_dir(run_dir, source)
+                if not training_done(config, source, source_run, source_episodes):
+                    train_and_refine(config, source, algo, seed, source_run, episodes=source_episodes,
+                                     resume=(source_run / CHECKPOINT_NAME).exists(), progress=progress)
+            start = final_run_dir(config, source_run)
+        config = curriculum_config(config, start)
     if not (resume and episodes_done(run_dir) >= total):
         train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
     previous = run_dir
@@ -565,7 +606,7 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
         raise UsageError(f"{path}: the stored configuration cannot be read ({err})") from None
     old, new = to_flat_dict(stored), to_flat_dict(cfg)
     diff = [k for k in sorted(set(old) | set(new))
-            if k not in RESUMABLE_FIELDS and not k.startswith("refine.") and old.get(k) != new.get(k)]
+            if k not in RESUMABLE_FIELDS and not k.startswith(("refine.", "curriculum.")) and old.get(k) != new.get(k)]
     if diff:
         first = diff[0]
         raise UsageError(f"{path}: the checkpoint's config differs from the requested one at {first} "
