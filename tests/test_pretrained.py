@@ -64,9 +64,9 @@ def test_no_lingering_and_never_alongside_v2(results, name):
     assert crit["v2"]["holds"], crit["v2"]
 
 
-# The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/agent.md): trained under
-# `default` alone, they accelerate and change lane harder, closing on V1 and V2. s1 and s2 went through the
-# refine stages (MANIFEST.json) and are below MOBIL+IDM on both.
+# The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/agent.md, "Refining scenarios
+# 3 and 4"): all four went through refine stages (MANIFEST.json), but in s3 and s4 the inverse-TTC stages
+# that would take them below MOBIL+IDM cost the second change (s3) or the time gap (s4).
 BEHIND_MOBIL = {"s3", "s4"}
 
 
