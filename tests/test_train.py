@@ -414,6 +414,13 @@ def test_curriculum_trains_scenario_3_from_a_scenario_1_policy(tiny, tmp_path):
     given = train_and_refine(with_overrides(cfg, [f"train.init_policy={alone}"]), 3, "mpdqn", 5, tmp_path / "s3c",
                              progress=False)
     assert not curriculum_dir(given, 1).exists() and scalars(given) == scalars(out)
+    # With refine stages, scenario 3 starts from the source's training (not its stages) and refines itself.
+    refined = train_and_refine(with_overrides(cfg, ["refine.comfort_episodes=2"]), 3, "mpdqn", 5, tmp_path / "s3r",
+                               progress=False, source_episodes=8)
+    first = curriculum_dir(tmp_path / "s3r", 1)
+    assert refined == tmp_path / "s3r" / "refine-comfort" and scalars(tmp_path / "s3r") == scalars(out)
+    assert load_config(tmp_path / "s3r" / "config.toml").train.init_policy == str(first)
+    assert scalars(first) == scalars(alone) and not (first / "refine-comfort").exists()
     # A finished chain is left as it is on resume; an existing run without resume is an error.
     assert train_and_refine(cfg, 3, "mpdqn", 5, out, resume=True, progress=False, source_episodes=8) == out
     with pytest.raises(UsageError, match="already holds a run"):

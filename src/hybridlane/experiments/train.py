@@ -534,14 +534,16 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     """``train``, then each refine stage (``refine_stages``) in ``stage_dir(out_dir, name)``, each from
     the policy the one before kept; returns the directory of the final policy (``final_run_dir``).
 
-    A scenario with a ``curriculum_source`` starts from that scenario's final policy: ``source_run``'s
-    when it is a finished run of this config and seed (``source_episodes`` long), else one trained first
-    in ``curriculum_dir(out_dir, source)``; a ``train.init_policy`` in ``config`` is the start instead.
+    A scenario with a ``curriculum_source`` starts from the policy of that scenario's training (not of
+    its refine stages): ``source_run``'s when it is a finished run of this config and seed
+    (``source_episodes`` long), else one trained first in ``curriculum_dir(out_dir, source)``; a
+    ``train.init_policy`` in ``config`` is the start instead.
     ``episodes`` is the scenario's own training, not the source's.
     With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes."""
     import dataclasses
 
     from hybridlane.agents.checkpoint import CHECKPOINT_NAME
+    from hybridlane.config import RefineConfig
 
     total = episode_budget(config, scenario) if episodes is None else int(episodes)
     run_dir = Path(out_dir)
@@ -551,12 +553,15 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
             raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --out")
         start = config.train.init_policy  # a given start (or a resumed run's own) replaces the source's
         if not start:
-            if source_run is None or not training_done(config, source, source_run, source_episodes):
+            # The start is the source's training, not its refine stages: runs/s5/s3-from-s1r (docs/agent.md)
+            # started from a refined scenario-1 policy and merged behind V2.
+            plain = dataclasses.replace(config, refine=RefineConfig())
+            if source_run is None or not training_done(plain, source, source_run, source_episodes):
                 source_run = curriculum_dir(run_dir, source)
-                if not training_done(config, source, source_run, source_episodes):
-                    train_and_refine(config, source, algo, seed, source_run, episodes=source_episodes,
+                if not training_done(plain, source, source_run, source_episodes):
+                    train_and_refine(plain, source, algo, seed, source_run, episodes=source_episodes,
                                      resume=(source_run / CHECKPOINT_NAME).exists(), progress=progress)
-            start = final_run_dir(config, source_run)
+            start = Path(source_run)
         config = curriculum_config(config, start)
     if not (resume and episodes_done(run_dir) >= total):
         train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
