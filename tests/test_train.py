@@ -384,7 +384,7 @@ def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):
     assert scalars(final)[:4] == before and len(scalars(final)) == 8
 
 
-def test_curriculum_trains_scenario_3_from_a_scenario_1_policy(tiny, tmp_path):
+def test_curriculum_trains_scenario_3_from_a_scenario_1_policy(tiny, tmp_path, capsys):
     """curriculum.scenario_3_from = 1: scenario 3's run starts from the final policy of a scenario-1 run
     of the same config and seed (trained first in from-s1/, or a finished one given), with the
     curriculum's epsilon and episodes; the scenario-1 run equals one trained on its own."""
@@ -400,6 +400,7 @@ def test_curriculum_trains_scenario_3_from_a_scenario_1_policy(tiny, tmp_path):
     final = train_and_refine(cfg, 3, "mpdqn", 5, out, progress=False, source_episodes=8)
     source = curriculum_dir(out, 1)
     assert final == out and training_done(cfg, 1, source, 8) and training_done(cfg, 3, out)
+    assert f"training scenario 1 first in {source}" in capsys.readouterr().err
     stored = load_config(out / "config.toml")
     assert stored.train.init_policy == str(source) and load_config(source / "config.toml").train.init_policy == ""
     # epsilon_at per round of num_envs = 4 episodes: 0.5 at episode 0, epsilon_end from episode 4

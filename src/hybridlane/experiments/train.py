@@ -34,6 +34,7 @@ import json
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -559,6 +560,8 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
             if source_run is None or not training_done(plain, source, source_run, source_episodes):
                 source_run = curriculum_dir(run_dir, source)
                 if not training_done(plain, source, source_run, source_episodes):
+                    print(f"scenario {scenario} starts from a scenario-{source} policy (curriculum.scenario_3_from): "
+                          f"training scenario {source} first in {source_run}", file=sys.stderr, flush=True)
                     train_and_refine(plain, source, algo, seed, source_run, episodes=source_episodes,
                                      resume=(source_run / CHECKPOINT_NAME).exists(), progress=progress)
             start = Path(source_run)
