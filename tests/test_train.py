@@ -164,6 +164,11 @@ def test_cli_train_and_errors(tmp_path, capsys):
     assert len(scalars(out)) == 8  # resumed with the run's own config
     assert main(args[:-2 * len(TINY)] + ["--set", "agent.gamma=2"]) == 2
     assert "agent.gamma" in capsys.readouterr().err
+    # scenario 3 under `default`: --episodes is the budget of the scenario-1 start too
+    s3 = tmp_path / "cli3"
+    assert main(["train", "--scenario", "3", "--seed", "0", "--out", str(s3), "--episodes", "4", "--no-progress"]
+                + [x for item in TINY for x in ("--set", item)]) == 0
+    assert len(scalars(s3 / "from-s1")) == 4 and len(scalars(s3)) == 4
 
 
 def test_resume_adds_columns_that_appeared_since(tiny, tmp_path):

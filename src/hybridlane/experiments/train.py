@@ -750,7 +750,9 @@ def run(args: argparse.Namespace) -> int:
         cfg = load_config(stored)  # resume with the run's own config
     else:
         cfg = with_overrides(load_config(args.config, args.preset), args.set)
+    # --episodes is every training's budget here, the curriculum's source scenario's too (a short try stays short)
     run_dir = train_and_refine(cfg, args.scenario, args.algo or cfg.agent.algo, args.seed, args.out,
-                               episodes=args.episodes, resume=args.resume, progress=not args.no_progress)
+                               episodes=args.episodes, resume=args.resume, progress=not args.no_progress,
+                               source_episodes=args.episodes)
     print(run_dir)
     return 0
