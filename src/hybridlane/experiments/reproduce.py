@@ -107,9 +107,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                 policies[(label(algo, "default"), scenario, seed)] = f"pretrained:s{scenario}"
     else:
         from hybridlane.agents.checkpoint import CHECKPOINT_NAME
-        from hybridlane.experiments.train import (
-            curriculum_source, episode_budget, final_run_dir, train_and_refine, training_done,
-        )
+        from hybridlane.experiments.train import curriculum_source, final_run_dir, train_and_refine, training_done
 
         jobs = [(s, a, p, seed) for s in plan.scenarios for p in plan.presets
                 for a in _algos(plan, p) for seed in plan.seeds_for(p)]
@@ -118,12 +116,12 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
             cfg = _quick_refine(_config(preset_name, plan.overrides), plan)
             configs[label(algo, preset_name)] = cfg
             run_dir = _run_dir(out, scenario, algo, preset_name, seed)
-            episodes = plan.episodes_for(preset_name, scenario) or episode_budget(cfg, scenario)
+            episodes = _budget(plan, preset_name, cfg, scenario)
             what = f"scenario {scenario}, {algo}, preset {preset_name}, seed {seed}"
             policies[(label(algo, preset_name), scenario, seed)] = str(final_run_dir(cfg, run_dir))
             source = curriculum_source(cfg, scenario)  # this seed's run of that scenario is the start, if trained
             source_run = _run_dir(out, source, algo, preset_name, seed) if source else None
-            source_episodes = (plan.episodes_for(preset_name, source) or episode_budget(cfg, source)) if source else None
+            source_episodes = _budget(plan, preset_name, cfg, source) if source else None
             if training_done(cfg, scenario, run_dir, episodes):
                 _stage(f"train {i}/{len(jobs)}: {what}: finished run reused")
             elif plan.jobs == 1:
@@ -288,6 +286,13 @@ def _quick_refine(cfg: Config, plan: Plan) -> Config:
     return dataclasses.replace(cfg, refine=dataclasses.replace(
         r, comfort_episodes=min(r.comfort_episodes, QUICK_REFINE_EPISODES),
         inverse_ttc_episodes=min(r.inverse_ttc_episodes, QUICK_REFINE_EPISODES)))
+
+
+def _budget(plan: Plan, preset_name: str, cfg: Config, scenario: int) -> int:
+    """Training episodes of one run: the plan's (quick mode, --episodes), else the config's budget."""
+    from hybridlane.experiments.train import episode_budget
+
+    return plan.episodes_for(preset_name, scenario) or episode_budget(cfg, scenario)
 
 
 def _run_dir(out: Path, scenario: int, algo: str, preset_name: str, seed: int) -> Path:

@@ -52,8 +52,8 @@ HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 EXPECTED_LANES: dict[int, tuple[int, ...]] = {1: (2,), 2: (2,), 3: (2, 1), 4: (2,)}
 V2_INDEX = 2  # Table 3's V2 (lane 2, level with the ego at t = 0) in every scenario
 # Config fields that may differ between a run and its resumption (they do not change the learning).
-# Fields a resumed run may change: budgets and intervals, where the networks start (used at the start
-# only), and the refine section (it shapes the stages after this run, not this run).
+# Fields a resumed run may change: budgets and intervals, and where the networks start (used at the start
+# only). _check_resume also ignores the refine and curriculum sections: they shape the runs around this one.
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
                     "train.init_policy"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
@@ -311,8 +311,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             score = (int(raw[0]), *(int(v) if isinstance(v, int) else float(v) for v in raw[1:]))
             best = {"score": score, "payload": read_msgpack(best_path, POLICY_FORMAT)}
     else:
-        if ckpt_path.exists() or scalars_path.exists():
-            raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --out")
+        _refuse_a_held_run(run_dir)
         rows = []
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(run_dir / "config.toml", to_toml(cfg).encode())
@@ -550,8 +549,8 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     run_dir = Path(out_dir)
     source = curriculum_source(config, scenario)
     if source:
-        if not resume and ((run_dir / CHECKPOINT_NAME).exists() or (run_dir / "scalars.csv").exists()):
-            raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --out")
+        if not resume:
+            _refuse_a_held_run(run_dir)  # before the source trains, not after
         start = config.train.init_policy  # a given start (or a resumed run's own) replaces the source's
         if not start:
             # The start is the source's training, not its refine stages: runs/s5/s3-from-s1r (docs/agent.md)
@@ -577,6 +576,14 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
             train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
         previous = where
     return previous
+
+
+def _refuse_a_held_run(run_dir: Path) -> None:
+    """A run that does not resume must not start in a directory that holds one."""
+    from hybridlane.agents.checkpoint import CHECKPOINT_NAME
+
+    if (run_dir / CHECKPOINT_NAME).exists() or (run_dir / "scalars.csv").exists():
+        raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --out")
 
 
 def _initial_networks(state, cfg: Config, spec: str):
