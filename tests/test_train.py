@@ -230,6 +230,80 @@ def test_keep_best_keeps_the_best_checks_policy_and_survives_resume(tiny, tmp_pa
     assert read_msgpack(half / "policy.msgpack", POLICY_FORMAT)["episode"] == int(best["episode"])
 
 
+def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():
+    from hybridlane.experiments.train import rank_candidates
+
+    c = [{"score": (3, 1.0), "episode": 4}, {"score": (5, -2.0), "episode": 8}, {"score": (3, 1.0), "episode": 12},
+         {"score": (5, -3.0), "episode": 16}]
+    assert [x["episode"] for x in rank_candidates(c, 3)] == [8, 16, 12]
+    assert [x["episode"] for x in rank_candidates(c, 10)] == [8, 16, 12, 4]
+
+
+def test_exam_rescores_the_best_checks_and_keeps_its_winner(tiny, tmp_path, monkeypatch):
+    """train.exam_episodes: the exam_candidates best checks' policies (by the check score) are kept in
+    candidates/; after the last episode each is scored on exam_episodes starts of their own and the best
+    of them is the run's policy; the training is unchanged; an interrupted exam runs on resume."""
+    from hybridlane.agents.checkpoint import POLICY_FORMAT, read_msgpack
+    from hybridlane.experiments.train import (
+        EXAM_NAME, check_score, exam_seed, rank_candidates, run_finished, training_done,
+    )
+
+    cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=2", "train.check_success=lanes",
+                                "train.exam_episodes=3", "train.exam_candidates=2"])
+    run = train(cfg, 1, "mpdqn", 5, tmp_path / "exam", episodes=24, progress=False)
+    rows = scalars(run)
+    checks = [{"score": (int(r["check_successes"]), float(r["check_mean_return"])), "episode": int(r["episode"])}
+              for r in rows if r["check_successes"] != ""]
+    top = rank_candidates(checks, 2)
+    exam = __import__("json").loads((run / EXAM_NAME).read_text())
+    assert [c["episode"] for c in exam["candidates"]] == [c["episode"] for c in top]
+    assert exam["episodes"] == 24 and exam["seeds"] == [exam_seed(5, j) for j in (1, 2, 3)]
+    assert sorted(p.name for p in (run / "candidates").iterdir()) == sorted(
+        f"check-{c['episode']:06d}.msgpack" for c in top)
+    # each candidate's exam score is its policy's score on the exam's starts, recomputed here
+    for c in exam["candidates"]:
+        policy = load_policy(run / "candidates" / f"check-{c['episode']:06d}.msgpack")
+        again = [greedy_episode(policy, 1, cfg, perturb=True, seed=s) for s in exam["seeds"]]
+        assert list(check_score(again)) == pytest.approx(c["exam_score"])
+    winner = max(exam["candidates"], key=lambda c: (tuple(c["exam_score"]), tuple(c["check_score"]), c["episode"]))
+    assert exam["policy_episode"] == winner["episode"]
+    assert read_msgpack(run / "policy.msgpack", POLICY_FORMAT)["episode"] == winner["episode"]
+    assert read_msgpack(run / "best_policy.msgpack", POLICY_FORMAT)["episode"] == top[0]["episode"]
+    assert [r["return"] for r in rows] == [r["return"] for r in scalars(
+        train(with_overrides(cfg, ["train.exam_episodes=0"]), 1, "mpdqn", 5, tmp_path / "plain", episodes=24,
+              progress=False))]
+    # the exam fails once (after the training's last checkpoint): the run is not finished, and resuming holds it
+    calls = []
+    real = train_module.run_checks
+
+    def failing(controller, scenario, config, starts):
+        if starts[0] == exam["seeds"] and not calls:
+            calls.append(1)
+            raise RuntimeError("interrupted")
+        return real(controller, scenario, config, starts)
+
+    monkeypatch.setattr(train_module, "run_checks", failing)
+    with pytest.raises(RuntimeError):
+        train(cfg, 1, "mpdqn", 5, tmp_path / "cut", episodes=24, progress=False)
+    assert not run_finished(cfg, tmp_path / "cut", 24) and not training_done(cfg, 1, tmp_path / "cut", 24)
+    cut = train(cfg, 1, "mpdqn", 5, tmp_path / "cut", episodes=24, resume=True, progress=False)
+    assert run_finished(cfg, cut, 24) and (cut / EXAM_NAME).read_text() == (run / EXAM_NAME).read_text()
+    assert read_msgpack(cut / "policy.msgpack", POLICY_FORMAT)["episode"] == winner["episode"]
+    # resumed in two halves: the same candidates, the same exam
+    half = train(cfg, 1, "mpdqn", 5, tmp_path / "half", episodes=12, progress=False)
+    half = train(cfg, 1, "mpdqn", 5, half, episodes=24, resume=True, progress=False)
+    assert (half / EXAM_NAME).read_text() == (run / EXAM_NAME).read_text()
+
+
+def test_exam_seeds_are_apart_from_training_and_check_seeds():
+    from hybridlane.experiments.train import check_seed, env_seed, exam_seed
+
+    training = {env_seed(s, ep) for s in range(3) for ep in range(5000)}
+    checks = {check_seed(s, j) for s in range(3) for j in range(1, 50)}
+    exams = {exam_seed(s, j) for s in range(3) for j in range(1, 200)}
+    assert not exams & (training | checks) and len(exams) == 3 * 199
+
+
 def test_check_seeds_are_apart_from_training_seeds():
     from hybridlane.experiments.train import check_seed, env_seed
 

@@ -107,6 +107,17 @@ class TrainConfig:
         doc="the run's policy is the one of the check with the most successful episodes (a higher mean check "
             "return breaks ties, then the later check), not the last one; also written as best_policy.msgpack",
     )
+    exam_episodes: int = param(
+        0, "episodes", "ours (model selection on a larger sample than one check's)", lo=0,
+        doc="after the last episode, re-score the policies of the exam_candidates best checks on this many "
+            "perturbed starts of their own (apart from training's, the checks' and the evaluation's), scored as "
+            "the checks are; the best becomes policy.msgpack, every score goes to exam.json; 0 = no exam",
+    )
+    exam_candidates: int = param(
+        8, "policies", "ours", lo=1,
+        doc="how many of the best checks' policies (by the check score of keep_best) the exam re-scores; kept "
+            "in the run's candidates/ until the exam",
+    )
     init_policy: str = param(
         "", "", "ours",
         doc="start the actor and critic (and their targets) from this trained policy (a run directory, a "

@@ -70,6 +70,7 @@ QUICK_TRAIN_EPISODES = {
 }
 QUICK_EVAL_EPISODES = 20
 QUICK_REFINE_EPISODES = 100  # per refine stage
+QUICK_EXAM_EPISODES = 20  # train.exam_episodes, per run
 
 
 def label(algo: str, preset_name: str) -> str:
@@ -113,7 +114,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                 for a in _algos(plan, p) for seed in plan.seeds_for(p)]
         pending = []
         for i, (scenario, algo, preset_name, seed) in enumerate(jobs, 1):
-            cfg = _quick_refine(_config(preset_name, plan.overrides), plan)
+            cfg = _quick_config(_config(preset_name, plan.overrides), plan)
             configs[label(algo, preset_name)] = cfg
             run_dir = _run_dir(out, scenario, algo, preset_name, seed)
             episodes = _budget(plan, preset_name, cfg, scenario)
@@ -204,7 +205,7 @@ def _episodes_note(out: Path, plan: Plan) -> str:
             if source and 3 in plan.scenarios:
                 lines.append(f"  - scenario 3 after starting from the scenario-{source} policy of its seed "
                              "(`curriculum.scenario_3_from`, docs/agent.md)")
-            for name, _, _ in refine_stages(_quick_refine(_config(preset_name, plan.overrides), plan)):
+            for name, _, _ in refine_stages(_quick_config(_config(preset_name, plan.overrides), plan)):
                 lines.append(f"  - then refine stage `{name}` (docs/agent.md): "
                              f"{_episodes_cells(out, plan, algo, preset_name, name)}")
     return "\n".join(lines)
@@ -276,16 +277,19 @@ def _config(preset_name: str, overrides: tuple[str, ...]) -> Config:
     return with_overrides(preset(preset_name), overrides) if overrides else preset(preset_name)
 
 
-def _quick_refine(cfg: Config, plan: Plan) -> Config:
-    """Quick mode: refine stages of at most ``QUICK_REFINE_EPISODES`` episodes (the stages a config has)."""
+def _quick_config(cfg: Config, plan: Plan) -> Config:
+    """Quick mode: refine stages of at most ``QUICK_REFINE_EPISODES`` episodes (the stages a config has)
+    and an exam (``train.exam_episodes``) of at most ``QUICK_EXAM_EPISODES``."""
     if not plan.quick:
         return cfg
     import dataclasses
 
     r = cfg.refine
-    return dataclasses.replace(cfg, refine=dataclasses.replace(
-        r, comfort_episodes=min(r.comfort_episodes, QUICK_REFINE_EPISODES),
-        inverse_ttc_episodes=min(r.inverse_ttc_episodes, QUICK_REFINE_EPISODES)))
+    return dataclasses.replace(
+        cfg, refine=dataclasses.replace(
+            r, comfort_episodes=min(r.comfort_episodes, QUICK_REFINE_EPISODES),
+            inverse_ttc_episodes=min(r.inverse_ttc_episodes, QUICK_REFINE_EPISODES)),
+        train=dataclasses.replace(cfg.train, exam_episodes=min(cfg.train.exam_episodes, QUICK_EXAM_EPISODES)))
 
 
 def _budget(plan: Plan, preset_name: str, cfg: Config, scenario: int) -> int:

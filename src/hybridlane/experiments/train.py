@@ -23,6 +23,9 @@ episode ends in the ideal lane within ``train.success_offset`` of its centre
 (``train.check_success = "lanes"``), or all of issue 4's criteria 1-5 hold on it
 (``"criteria"``, ``criteria_check``). ``train.check_episodes`` adds perturbed starts to
 each check, and ``train.keep_best`` keeps the policy of the check with the most successes.
+With ``train.exam_episodes``, the ``train.exam_candidates`` best checks' policies (kept in
+``candidates/``) are re-scored after the last episode on that many perturbed starts of their
+own, and the best of them becomes ``policy.msgpack`` (``exam.json`` has every score).
 """
 
 from __future__ import annotations
@@ -213,6 +216,46 @@ def check_seed(seed: int, j: int) -> int:
     return env_seed(seed, CHECK_STREAM + j)
 
 
+EXAM_STREAM = 2**41  # offset of the exam's perturbed starts: apart from training's and the checks'
+EXAM_NAME = "exam.json"
+CANDIDATES_DIR = "candidates"
+
+
+def exam_seed(seed: int, j: int) -> int:
+    """The seed of the exam's perturbed start ``j`` (1, 2, ...), ``train.exam_episodes``."""
+    return env_seed(seed, EXAM_STREAM + j)
+
+
+def rank_candidates(candidates: list[dict[str, Any]], keep: int) -> list[dict[str, Any]]:
+    """The ``keep`` best of ``candidates`` (dicts with ``score`` and ``episode``), best first: the higher
+    check score, then the later check (as ``train.keep_best`` breaks ties)."""
+    return sorted(candidates, key=lambda c: (tuple(c["score"]), c["episode"]), reverse=True)[:keep]
+
+
+def _as_list(raw: Any) -> list:
+    """A list as a checkpoint stored it (msgpack may give a list as {"0": .., "1": ..})."""
+    return [raw[key] for key in sorted(raw, key=int)] if isinstance(raw, dict) else list(raw or [])
+
+
+def _score_from_doc(raw: Any) -> tuple:
+    """A check score as a checkpoint stored it."""
+    raw = _as_list(raw)
+    return (int(raw[0]), *(int(v) if isinstance(v, int) else float(v) for v in raw[1:]))
+
+
+def candidate_path(run_dir: str | Path, episode: int) -> Path:
+    """Where ``train.exam_episodes`` keeps the policy of the check after ``episode`` episodes."""
+    return Path(run_dir) / CANDIDATES_DIR / f"check-{episode:06d}.msgpack"
+
+
+def run_checks(controller, scenario: int, cfg: Config, starts: tuple[list[int], list[bool]]) -> list[dict]:
+    """Greedy episodes of ``controller`` from ``starts`` (seeds, perturbed flags), each summarised and
+    scored as ``train.check_success`` says (``criteria_check`` or ``greedy_episode``)."""
+    if cfg.train.check_success == "criteria":
+        return criteria_check(controller, scenario, cfg, *starts)
+    return [greedy_episode(controller, scenario, cfg, perturb=p, seed=s) for s, p in zip(*starts)]
+
+
 def check_score(checks: list[dict[str, Any]], baseline: dict[str, float] | None = None) -> tuple:
     """A check's score for ``train.keep_best``, larger is better: (successful episodes, mean return); with
     criteria checks' ``baseline`` (``check_baseline``), (successes, safe episodes, minus criterion 6's
@@ -284,6 +327,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     ckpt_path, policy_path, scalars_path = run_dir / CHECKPOINT_NAME, run_dir / POLICY_NAME, run_dir / "scalars.csv"
     best_path = run_dir / BEST_POLICY_NAME
     best: dict[str, Any] | None = None  # train.keep_best: the best check's score and policy payload
+    candidates: list[dict[str, Any]] = []  # train.exam_episodes: the best checks' scores, episodes, payloads
 
     agent = build_agent(cfg)
     tc = cfg.train
@@ -306,10 +350,12 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         rows = _read_rows(scalars_path, counters["episode"])
         if tc.keep_best and doc.get("best") and best_path.is_file():
             stored = doc["best"]
-            raw = stored.get("score", [stored["successes"], stored["mean_return"]])
-            raw = [raw[key] for key in sorted(raw, key=int)] if isinstance(raw, dict) else list(raw)  # msgpack: {"0": ..}
-            score = (int(raw[0]), *(int(v) if isinstance(v, int) else float(v) for v in raw[1:]))
+            score = _score_from_doc(stored.get("score", [stored["successes"], stored["mean_return"]]))
             best = {"score": score, "payload": read_msgpack(best_path, POLICY_FORMAT)}
+        for entry in _as_list(doc.get("candidates")):
+            episode = int(entry["episode"])
+            candidates.append({"score": _score_from_doc(entry["score"]), "episode": episode,
+                               "payload": read_msgpack(candidate_path(run_dir, episode), POLICY_FORMAT)})
     else:
         _refuse_a_held_run(run_dir)
         rows = []
@@ -322,6 +368,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
 
     check_starts = ([0] + [check_seed(seed, j) for j in range(1, tc.check_episodes)],
                     [False] + [True] * (tc.check_episodes - 1))
+    exam_starts = ([exam_seed(seed, j) for j in range(1, tc.exam_episodes + 1)], [True] * tc.exam_episodes)
     baseline = check_baseline(scenario, cfg, *check_starts) if tc.check_success == "criteria" else None
     e = tc.num_envs
     env = LaneChangeVectorEnv(e, scenario, cfg)
@@ -339,26 +386,66 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         write_msgpack(ckpt_path, CHECKPOINT_FORMAT, {
             "policy": payload, "train_state": jax.device_get(_to_state_dict(state)), "replay": buffer.state_dict(),
             "counters": counters, "run": run_info, "best": best_doc,
+            "candidates": [{"score": list(c["score"]), "episode": c["episode"]} for c in candidates],
         })
         write_msgpack(policy_path, POLICY_FORMAT, payload if best is None else best["payload"])
+        kept = {candidate_path(run_dir, c["episode"]) for c in candidates}
+        for path in (run_dir / CANDIDATES_DIR).glob("check-*.msgpack"):  # dropped: the checkpoint no longer needs them
+            if path not in kept:
+                path.unlink()
 
     def run_check(episode: int) -> dict[str, Any]:
         """The check of the current networks; keeps them as the best when ``train.keep_best`` says so."""
         nonlocal best
         live = Policy(cfg, state.actor, state.critic, scenario, algo, episode, agent=agent)
-        if tc.check_success == "criteria":
-            checks = criteria_check(live, scenario, cfg, *check_starts)
-        else:
-            checks = [greedy_episode(live, scenario, cfg, perturb=p, seed=s) for s, p in zip(*check_starts)]
+        checks = run_checks(live, scenario, cfg, check_starts)
         greedy = checks[0]
-        greedy["check_score"] = check_score(checks, baseline)
+        score = greedy["check_score"] = check_score(checks, baseline)
         if baseline is not None:
             greedy["check_metrics"] = {name: float(np.mean([c[name] for c in checks])) for name in baseline}
-        if tc.keep_best and (best is None or greedy["check_score"] >= best["score"]):
-            best = {"score": greedy["check_score"],
-                    "payload": jax.device_get(policy_payload(cfg, state, scenario, episode))}
-            write_msgpack(best_path, POLICY_FORMAT, best["payload"])
+        payload = None
+        if tc.keep_best and (best is None or score >= best["score"]):
+            payload = jax.device_get(policy_payload(cfg, state, scenario, episode))
+            best = {"score": score, "payload": payload}
+            write_msgpack(best_path, POLICY_FORMAT, payload)
+        if tc.exam_episodes:
+            entry: dict[str, Any] = {"score": score, "episode": episode}
+            ranked = rank_candidates(candidates + [entry], tc.exam_candidates)
+            if any(c is entry for c in ranked):
+                entry["payload"] = payload if payload is not None else jax.device_get(
+                    policy_payload(cfg, state, scenario, episode))
+                write_msgpack(candidate_path(run_dir, episode), POLICY_FORMAT, entry["payload"])
+            candidates[:] = ranked
         return greedy
+
+    def run_exam() -> None:
+        """``train.exam_episodes``: re-score the candidates on the exam's starts; the best is the run's policy."""
+        exam_baseline = check_baseline(scenario, cfg, *exam_starts) if tc.check_success == "criteria" else None
+        results = []
+        exam_bar = _progress(progress, len(candidates), 0, unit="policy", desc="exam")
+        for c in candidates:
+            path = candidate_path(run_dir, c["episode"])
+            live = Policy(cfg, restore_tree(state.actor, c["payload"]["actor"], "a candidate's actor", path),
+                          restore_tree(state.critic, c["payload"]["critic"], "a candidate's critic", path),
+                          scenario, algo, c["episode"], agent=agent)
+            checks = run_checks(live, scenario, cfg, exam_starts)
+            results.append({
+                "episode": c["episode"], "check_score": list(c["score"]), "exam_score": list(check_score(checks, exam_baseline)),
+                "exam_successes": sum(bool(x["success"]) for x in checks),
+                **({f"exam_{name}": float(np.mean([x[name] for x in checks])) for name in exam_baseline}
+                   if exam_baseline is not None else {}),
+            })
+            if exam_bar is not None:
+                exam_bar.update(1)
+        if exam_bar is not None:
+            exam_bar.close()
+        # the higher exam score, then the higher check score, then the later check
+        winner = max(range(len(results)), key=lambda i: (tuple(results[i]["exam_score"]),
+                                                         tuple(results[i]["check_score"]), results[i]["episode"]))
+        write_msgpack(policy_path, POLICY_FORMAT, candidates[winner]["payload"])
+        doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes, "seeds": exam_starts[0],
+               "baseline": exam_baseline, "policy_episode": results[winner]["episode"], "candidates": results}
+        atomic_write_bytes(run_dir / EXAM_NAME, (json.dumps(doc, indent=2) + "\n").encode())
 
     if tc.keep_best and tc.init_policy and not resume:
         run_check(0)  # a fine-tune keeps its starting policy unless a check beats it
@@ -453,6 +540,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     if bar is not None:
         bar.close()
     writer.close()
+    if tc.exam_episodes and candidates:
+        run_exam()
     return run_dir
 
 
@@ -521,11 +610,24 @@ def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
     return stage_dir(run_dir, stages[-1][0]) if stages else Path(run_dir)
 
 
+def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
+    """Whether one run (no refine stages) has trained ``episodes`` episodes and, with ``train.exam_episodes``,
+    held its exam after them."""
+    if episodes_done(run_dir) < episodes:
+        return False
+    if not cfg.train.exam_episodes:
+        return True
+    try:
+        return json.loads((Path(run_dir) / EXAM_NAME).read_text())["episodes"] >= episodes
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
 def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int | None = None) -> bool:
     """Whether the run and every refine stage of it have trained all their episodes."""
     total = episode_budget(cfg, scenario) if episodes is None else int(episodes)
-    return episodes_done(run_dir) >= total and all(
-        episodes_done(stage_dir(run_dir, name)) >= n for name, _, n in refine_stages(cfg))
+    return run_finished(cfg, run_dir, total) and all(
+        run_finished(stage_cfg, stage_dir(run_dir, name), n) for name, stage_cfg, n in refine_stages(cfg))
 
 
 def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Path,
@@ -565,13 +667,13 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
                                      resume=(source_run / CHECKPOINT_NAME).exists(), progress=progress)
             start = Path(source_run)
         config = curriculum_config(config, start)
-    if not (resume and episodes_done(run_dir) >= total):
+    if not (resume and run_finished(config, run_dir, total)):
         train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
     previous = run_dir
     for name, stage_cfg, n in refine_stages(config):
         where = stage_dir(run_dir, name)
         stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(stage_cfg.train, init_policy=str(previous)))
-        if episodes_done(where) < n:
+        if not run_finished(stage_cfg, where, n):
             started = (where / CHECKPOINT_NAME).exists()
             train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
         previous = where
@@ -713,12 +815,12 @@ class _ScalarWriter:
             self.tb.close()
 
 
-def _progress(enabled: bool, total: int, initial: int):
+def _progress(enabled: bool, total: int, initial: int, unit: str = "ep", desc: str = "train"):
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="ep", desc="train", dynamic_ncols=True)
+    return tqdm(total=total, initial=initial, unit=unit, desc=desc, dynamic_ncols=True)
 
 
 # ---------------------------------------------------------------------------
