@@ -149,7 +149,7 @@ def test_paper_seeds_sets_the_paper_preset_apart():
 def test_refine_stages_are_trained_reused_and_evaluated(tmp_path, capsys, monkeypatch):
     """With refine stages the reproduction trains them after each run, evaluates the last stage's
     policy, reports the stages' episodes, and reuses the finished chain on a rerun; quick mode caps them."""
-    from hybridlane.experiments.reproduce import QUICK_REFINE_EPISODES, Plan, _quick_refine
+    from hybridlane.experiments.reproduce import QUICK_EXAM_EPISODES, QUICK_REFINE_EPISODES, Plan, _quick_config
     from hybridlane.config import preset, with_overrides
 
     from hybridlane.experiments import evaluate as evaluate_module
@@ -173,6 +173,7 @@ def test_refine_stages_are_trained_reused_and_evaluated(tmp_path, capsys, monkey
     assert "finished run reused" in capsys.readouterr().err
     assert (run / "refine-inverse-ttc" / "scalars.csv").stat().st_mtime_ns == before
     cfg = with_overrides(preset("default"), ["refine.comfort_episodes=1000", "refine.inverse_ttc_episodes=0"])
-    quick = _quick_refine(cfg, Plan(quick=True))
+    quick = _quick_config(cfg, Plan(quick=True))
     assert (quick.refine.comfort_episodes, quick.refine.inverse_ttc_episodes) == (QUICK_REFINE_EPISODES, 0)
-    assert _quick_refine(cfg, Plan()) == cfg
+    assert cfg.train.exam_episodes > QUICK_EXAM_EPISODES == quick.train.exam_episodes
+    assert _quick_config(cfg, Plan()) == cfg
