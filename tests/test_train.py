@@ -19,6 +19,7 @@ TINY = [
     "road.section_length=120", "train.num_envs=4", "agent.learning_starts=32", "agent.batch_size=16",
     "agent.hidden_size=16", "agent.conv_features=4", "train.updates_per_call=4", "train.eval_every=4",
     "train.checkpoint_every=4", "agent.replay_size=4000",
+    "train.exam_episodes=0",  # the default's exam would make policy.msgpack its winner; the exam's own tests set it
 ]
 VOLATILE = {"wall_s", "updates_per_s"}
 
