@@ -294,6 +294,16 @@ def test_exam_rescores_the_best_checks_and_keeps_its_winner(tiny, tmp_path, monk
     half = train(cfg, 1, "mpdqn", 5, tmp_path / "half", episodes=12, progress=False)
     half = train(cfg, 1, "mpdqn", 5, half, episodes=24, resume=True, progress=False)
     assert (half / EXAM_NAME).read_text() == (run / EXAM_NAME).read_text()
+    # a finished run resumed with another exam size holds the exam again, on the same candidates
+    bigger = with_overrides(cfg, ["train.exam_episodes=4"])
+    assert not run_finished(bigger, run, 24)
+    train(bigger, 1, "mpdqn", 5, run, episodes=24, resume=True, progress=False)
+    again = __import__("json").loads((run / EXAM_NAME).read_text())
+    assert again["seeds"] == [exam_seed(5, j) for j in (1, 2, 3, 4)] and run_finished(bigger, run, 24)
+    assert [c["episode"] for c in again["candidates"]] == [c["episode"] for c in top] and scalars(run) == rows
+    with pytest.raises(UsageError, match="train.exam_episodes"):  # an exam and none do not mix (candidates)
+        train(with_overrides(cfg, ["train.exam_episodes=0"]), 1, "mpdqn", 5, run, episodes=24, resume=True,
+              progress=False)
 
 
 def test_exam_seeds_are_apart_from_training_and_check_seeds():

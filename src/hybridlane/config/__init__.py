@@ -86,9 +86,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         # keeping the check with most successes on criteria 1-5 over 11 starts gave 101/101 in 3 of 3 seeds.
         # docs/agent.md (session 6): the kept checks' policies still missed criteria 2 or 5 in 1-3% of 101
         # episodes, too rare for 11 check starts to see; 1.5x the paper's budgets gave more checks passing
-        # 11 of 11, and an exam of the 8 best on 100 more starts picks among them.
+        # 11 of 11, and an exam of the 8 best on 200 more starts picks among them (100 let a 98% one through).
         "train": {"perturb_starts": True, "keep_best": True, "check_episodes": 11, "check_success": "criteria",
-                  "episodes": 3000, "episodes_scenario_4": 4500, "exam_episodes": 100},
+                  "episodes": 3000, "episodes_scenario_4": 4500, "exam_episodes": 200},
         # docs/agent.md: from scratch, scenario 3 merges behind V2 (0 of 3 seeds make both changes); started
         # from the scenario-1 policy, which passes V2 first, 3 of 3 do; then the paper's 2,000 episodes.
         "curriculum": {"scenario_3_from": 1, "episodes": 2000},

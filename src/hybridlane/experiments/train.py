@@ -56,7 +56,8 @@ EXPECTED_LANES: dict[int, tuple[int, ...]] = {1: (2,), 2: (2,), 3: (2, 1), 4: (2
 V2_INDEX = 2  # Table 3's V2 (lane 2, level with the ego at t = 0) in every scenario
 # Config fields that may differ between a run and its resumption (they do not change the learning).
 # Fields a resumed run may change: budgets and intervals, and where the networks start (used at the start
-# only). _check_resume also ignores the refine and curriculum sections: they shape the runs around this one.
+# only). _check_resume also ignores the refine and curriculum sections: they shape the runs around this one,
+# and a change of train.exam_episodes between two sizes above 0 (the same candidates, another exam).
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
                     "train.init_policy"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
@@ -612,13 +613,14 @@ def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
 
 def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
     """Whether one run (no refine stages) has trained ``episodes`` episodes and, with ``train.exam_episodes``,
-    held its exam after them."""
+    held that exam after them (a resumed run may ask for another exam size: it holds the exam again)."""
     if episodes_done(run_dir) < episodes:
         return False
     if not cfg.train.exam_episodes:
         return True
     try:
-        return json.loads((Path(run_dir) / EXAM_NAME).read_text())["episodes"] >= episodes
+        exam = json.loads((Path(run_dir) / EXAM_NAME).read_text())
+        return exam["episodes"] >= episodes and exam["exam_episodes"] == cfg.train.exam_episodes
     except (OSError, ValueError, KeyError, TypeError):
         return False
 
@@ -723,7 +725,8 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
         raise UsageError(f"{path}: the stored configuration cannot be read ({err})") from None
     old, new = to_flat_dict(stored), to_flat_dict(cfg)
     diff = [k for k in sorted(set(old) | set(new))
-            if k not in RESUMABLE_FIELDS and not k.startswith(("refine.", "curriculum.")) and old.get(k) != new.get(k)]
+            if k not in RESUMABLE_FIELDS and not k.startswith(("refine.", "curriculum.")) and old.get(k) != new.get(k)
+            and not (k == "train.exam_episodes" and old.get(k) and new.get(k))]  # a new exam of the same candidates
     if diff:
         first = diff[0]
         raise UsageError(f"{path}: the checkpoint's config differs from the requested one at {first} "
