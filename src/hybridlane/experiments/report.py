@@ -629,7 +629,8 @@ def report_markdown(
         lines += ["> **Quick run.** " + (quick_note or f"Training budgets are far below the paper's ({budgets}), "
                   "so the policies are barely trained: this run shows that the pipeline works, not the "
                   "paper's results.")
-                  + " Run `hybridlane reproduce` without `--quick` for the paper's budgets.", ""]
+                  + " Run `hybridlane reproduce` without `--quick` for the full budgets (the paper's for "
+                  "`paper`, 1.5 times them for `default`).", ""]
     lines += ["This report sets our reproduction beside the paper's Sec. 4 (Table 4, Figures 5-9). "
               "docs/figures.md explains how to read each figure.", ""]
     if command:
