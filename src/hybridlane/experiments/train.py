@@ -168,7 +168,13 @@ def check_baseline(scenario: int, cfg: Config, seeds: list[int], perturb: list[b
 def comparison_margin(checks: list[dict[str, Any]], baseline: dict[str, float]) -> float:
     """Criterion 6's margin: the larger of the check's mean C and mean maximum inverse TTC, each as a
     multiple of MOBIL+IDM's on the same starts; below 1 when the policy is below MOBIL+IDM on both."""
-    return max(float(np.mean([c[name] for c in checks])) / baseline[name] for name in ("comfort", "max_inverse_ttc"))
+    means = check_means(checks, baseline)
+    return max(means[name] / baseline[name] for name in ("comfort", "max_inverse_ttc"))
+
+
+def check_means(checks: list[dict[str, Any]], baseline: dict[str, float]) -> dict[str, float]:
+    """The checks' mean of each measure ``baseline`` has (mean C and mean maximum inverse TTC)."""
+    return {name: float(np.mean([c[name] for c in checks])) for name in baseline}
 
 
 def episode_success(summary: dict[str, Any], scenario: int, cfg: Config) -> bool:
@@ -403,7 +409,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         greedy = checks[0]
         score = greedy["check_score"] = check_score(checks, baseline)
         if baseline is not None:
-            greedy["check_metrics"] = {name: float(np.mean([c[name] for c in checks])) for name in baseline}
+            greedy["check_metrics"] = check_means(checks, baseline)
         payload = None
         if tc.keep_best and (best is None or score >= best["score"]):
             payload = jax.device_get(policy_payload(cfg, state, scenario, episode))
@@ -433,7 +439,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             results.append({
                 "episode": c["episode"], "check_score": list(c["score"]), "exam_score": list(check_score(checks, exam_baseline)),
                 "exam_successes": sum(bool(x["success"]) for x in checks),
-                **({f"exam_{name}": float(np.mean([x[name] for x in checks])) for name in exam_baseline}
+                **({f"exam_{name}": mean for name, mean in check_means(checks, exam_baseline).items()}
                    if exam_baseline is not None else {}),
             })
             if exam_bar is not None:
