@@ -34,6 +34,8 @@ VARIANTS = [  # (preset, overrides): the options that change the step's arithmet
     ("paper", {"reward": {"lane_changing_form": "speed", "scale_output": True}, **SHORT_ROAD}),
     ("default", {"episode": {"end_of_section": "terminated", "max_time": 6.0}}),
     ("default", {"reward": {"inverse_ttc_threshold": 0.05, "weights": {"inverse_ttc": 100.0}}}),
+    ("default", {"reward": {"inverse_ttc_delta_1_margin": 0.5, "inverse_ttc_delta_2_margin": 4.0,
+                            "weights": {"inverse_ttc": 100.0}}}),
 ]
 
 

@@ -167,3 +167,27 @@ def test_inverse_ttc_threshold_is_a_hinge(backend):
     term = table.pivot("reward_inverse_ttc")[1:, 0]
     assert (series[1:] > h).any() and ((series[1:] > 0) & (series[1:] < h)).any()  # both sides are tested
     np.testing.assert_allclose(-term, np.maximum(series[1:] - h, 0.0), atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_inverse_ttc_margins_widen_the_terms_thresholds_only(backend):
+    """With margins (m_1, m_2) the term is -(Eq. 30 series) on delta_1 + m_1 and delta_2 + m_2; R1 keeps Table 2's."""
+    from hybridlane.baselines import MobilIdmController
+    from hybridlane.config import with_overrides
+    from hybridlane.envs.lane_change import LaneChangeEnv
+    from hybridlane.experiments.record import record_episode
+
+    if backend == "numba":
+        pytest.importorskip("numba")
+    m1, m2 = 0.5, 20.0
+    base = preset("paper")
+    cfg = with_overrides(base, [f"reward.inverse_ttc_delta_1_margin={m1}", f"reward.inverse_ttc_delta_2_margin={m2}"])
+    wide = with_overrides(base, [f"reward.delta_1={base.reward.delta_1 + m1}", f"reward.delta_2={base.reward.delta_2 + m2}"])
+    table = record_episode(LaneChangeEnv(1, cfg, backend=backend), MobilIdmController(cfg), seed=0, perturb=True)
+    plain = record_episode(LaneChangeEnv(1, base, backend=backend), MobilIdmController(base), seed=0, perturb=True)
+    _, narrow = metrics.inverse_ttc_series(table, base)
+    _, widened = metrics.inverse_ttc_series(table, wide)
+    term = table.pivot("reward_inverse_ttc")[1:, 0]
+    assert (widened[1:] > narrow[1:] + 1e-6).any()  # the margins do count closing that Table 2's deltas do not
+    np.testing.assert_allclose(-term, widened[1:], atol=1e-12)
+    np.testing.assert_array_equal(table.pivot("reward_safety_vehicles"), plain.pivot("reward_safety_vehicles"))

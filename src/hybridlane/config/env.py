@@ -91,6 +91,17 @@ class RewardConfig:
             "that asks for no time to collision shorter than 1 / threshold without taxing harmless closing; "
             "0 is the plain term",
     )
+    inverse_ttc_delta_1_margin: float = param(
+        0.0, "m", "ours (the paper has no such term)", lo=0.0,
+        doc="widens delta_1 in the inverse-TTC term only: its longitudinal case counts while |dx| < delta_1 + "
+            "this, so a policy trained on it keeps clear of Eq. 30's edge, where a perturbed start tips a "
+            "crossing inside; R1 and the metric keep delta_1; 0 is the plain term",
+    )
+    inverse_ttc_delta_2_margin: float = param(
+        0.0, "m", "ours (the paper has no such term)", lo=0.0,
+        doc="widens delta_2 in the inverse-TTC term only: its lateral case counts while |dy| < delta_2 + this "
+            "(as the delta_1 margin); 0 is the plain term",
+    )
     terminal_penalty: float = param(
         0.0, "", "ours (DECISIONS.md trial)", hi=0.0,
         doc="added once, raw units, when an episode ends in a collision or a boundary exit",

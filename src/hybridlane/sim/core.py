@@ -129,6 +129,8 @@ class Simulation:
         self._v_low = self._speed_bounds[0].reshape(2, 1, 1)
         self._v_high = self._speed_bounds[1].reshape(2, 1, 1)
         self._thresholds = np.array([rc.delta_1, rc.delta_2])[:, None, None]
+        ttc_thresholds = rewards.inverse_ttc_thresholds(rc)  # R1's unless the term's margins widen them
+        self._ttc_thresholds = None if ttc_thresholds == (rc.delta_1, rc.delta_2) else ttc_thresholds
         self._delta_3, self._floor, self._bound = rc.delta_3, 2.0**rc.bound, rc.bound
         self._tau, self._standstill = rc.tau, rc.standstill_distance
         self._sign_form, self._r5_magnitude = rc.lane_changing_form == "sign", abs(rc.bound)
@@ -256,9 +258,12 @@ class Simulation:
                                    self._vx_max, out=out[4])
         rewards.comfort_rows(data[4:6, 0], out=out[5])
         rewards.efficiency_rows(data[3, 0], self._free_flow, out=out[6])
-        rewards.inverse_ttc_rows(block, dist, p.found, self._thresholds[0, 0, 0], self._thresholds[1, 0, 0],
-                                 self._vehicle_width, self._ttc_cap, out=out[7], near=near,
-                                 threshold=self._ttc_threshold)
+        if self._ttc_thresholds is None:
+            ttc_near, (delta_1, delta_2) = near, self._thresholds[:, 0, 0]
+        else:
+            ttc_near, (delta_1, delta_2) = None, self._ttc_thresholds
+        rewards.inverse_ttc_rows(block, dist, p.found, delta_1, delta_2, self._vehicle_width, self._ttc_cap,
+                                 out=out[7], near=ttc_near, threshold=self._ttc_threshold)
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""

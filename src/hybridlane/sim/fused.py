@@ -33,7 +33,7 @@ from hybridlane.config import Config
 from hybridlane.sim.actions import PROJECTION_TOLERANCE, parameter_bounds
 from hybridlane.sim.kinematics import speed_bounds
 from hybridlane.sim.observation import OBSERVATION_SIZE, normalisation_scale, sentinel_table
-from hybridlane.sim.rewards import TERM_NAMES, weight_vector
+from hybridlane.sim.rewards import TERM_NAMES, inverse_ttc_thresholds, weight_vector
 
 NUM_TERMS = len(TERM_NAMES)
 NUM_ROLES = 4
@@ -44,8 +44,8 @@ NUM_LANE_SLOTS = 3  # lanes are indexed 1, 2 (slot 0 unused), as in sentinel_tab
 (C_DT, C_HALF_DT2, C_LOW_X, C_LOW_Y, C_HIGH_X, C_HIGH_Y, C_LANE_WIDTH, C_ROAD_WIDTH, C_HALF_WIDTH,
  C_VEHICLE_WIDTH, C_VEHICLE_LENGTH, C_TTC_CAP, C_SECTION_LENGTH, C_FREE_FLOW, C_DELTA_1, C_DELTA_2, C_DELTA_3,
  C_FLOOR, C_BOUND, C_TAU, C_STANDSTILL, C_R5_MAGNITUDE, C_VX_MAX, C_TERMINAL_PENALTY, C_TIME_LIMIT, C_OUT_SCALE,
- C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD) = range(28)
-C_CENTRES = 28  # [3] Eq. 8's centre of lane n at C_CENTRES + n
+ C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD, C_TTC_DELTA_1, C_TTC_DELTA_2) = range(30)
+C_CENTRES = 30  # [3] Eq. 8's centre of lane n at C_CENTRES + n
 C_SENTINELS = C_CENTRES + NUM_LANE_SLOTS  # [5, 4, 3] sentinel_table
 C_SCALE = C_SENTINELS + NUM_FEATURES * NUM_ROLES * NUM_LANE_SLOTS  # [24] normalisation divisors
 C_WEIGHTS = C_SCALE + OBSERVATION_SIZE  # [8]
@@ -88,6 +88,7 @@ def constants(cfg: Config, profiled: np.ndarray, weighted_rows: np.ndarray) -> t
     cf[C_OUT_SCALE] = rc.training_scale if rc.scale_output else 1.0
     cf[C_PROJECTION_TOLERANCE] = PROJECTION_TOLERANCE
     cf[C_TTC_THRESHOLD] = rc.inverse_ttc_threshold
+    cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2] = inverse_ttc_thresholds(rc)
     cf[C_CENTRES:C_SENTINELS] = (np.arange(NUM_LANE_SLOTS) - 0.5) * road.lane_width
     cf[C_SENTINELS:C_SCALE] = sentinel_table(cfg).ravel()
     cf[C_SCALE:C_WEIGHTS] = normalisation_scale(cfg)
@@ -254,7 +255,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
     half_width, road_width, section_length = cf[C_HALF_WIDTH], cf[C_ROAD_WIDTH], cf[C_SECTION_LENGTH]
     v_f, tau, standstill, bound = cf[C_FREE_FLOW], cf[C_TAU], cf[C_STANDSTILL], cf[C_BOUND]
     vehicle_width, cap, vx_max, magnitude = cf[C_VEHICLE_WIDTH], cf[C_TTC_CAP], cf[C_VX_MAX], cf[C_R5_MAGNITUDE]
-    ttc_threshold = cf[C_TTC_THRESHOLD]
+    ttc_threshold, ttc_delta_1, ttc_delta_2 = cf[C_TTC_THRESHOLD], cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2]
     rows = np.empty(OBSERVATION_SIZE)
     found = np.empty(NUM_ROLES, np.bool_)
     best, who = np.empty(NUM_ROLES), np.empty(NUM_ROLES, np.int64)
@@ -307,10 +308,10 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
                     lg[n_log + 1] = _max(ady / delta_2, floor)
                     n_log += 2
                 # inverse TTC: closing speeds over the gaps (inverse_ttc_rows)
-                lateral = ady < delta_2 and found[r] and adx >= vehicle_width
+                lateral = ady < ttc_delta_2 and found[r] and adx >= vehicle_width
                 closing = -(_sign(rows[NUM_FEATURES * r]) * rows[NUM_FEATURES * r + 2]) * (1.0 if lateral else 0.0)
                 rate[r] = closing / adx if closing > 0.0 else 0.0
-                along = adx < delta_1 and found[r]
+                along = adx < ttc_delta_1 and found[r]
                 closing = -(_sign(rows[NUM_FEATURES * r + 1]) * rows[NUM_FEATURES * r + 3]) * (1.0 if along else 0.0)
                 rate[NUM_ROLES + r] = closing / ady if closing > 0.0 else 0.0
             for edge in range(2):

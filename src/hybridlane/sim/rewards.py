@@ -171,8 +171,13 @@ def inverse_ttc(block: np.ndarray, found: np.ndarray, cfg: Config) -> np.ndarray
     ``reward.weights.inverse_ttc`` (0 = the paper)."""
     rc = cfg.reward
     rows = np.asarray(block, float).transpose(2, 1, 0)  # [5, 4, E]
-    return inverse_ttc_rows(rows, np.abs(rows[:2]), np.asarray(found).T, rc.delta_1, rc.delta_2,
+    return inverse_ttc_rows(rows, np.abs(rows[:2]), np.asarray(found).T, *inverse_ttc_thresholds(rc),
                             cfg.road.vehicle_width, 1.0 / cfg.dynamics.dt, threshold=rc.inverse_ttc_threshold)
+
+
+def inverse_ttc_thresholds(rc) -> tuple[float, float]:
+    """(delta_1, delta_2) of the inverse-TTC term: Table 2's, widened by the term's margins."""
+    return rc.delta_1 + rc.inverse_ttc_delta_1_margin, rc.delta_2 + rc.inverse_ttc_delta_2_margin
 
 
 def inverse_ttc_rows(block: np.ndarray, dist: np.ndarray, found: np.ndarray, delta_1: float, delta_2: float,
