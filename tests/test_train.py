@@ -240,6 +240,10 @@ def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():
     assert [x["episode"] for x in rank_candidates(c, 10)] == [8, 16, 12, 4]
 
 
+def json_load(path):
+    return __import__("json").loads(path.read_text())
+
+
 def test_exam_rescores_the_best_checks_and_keeps_its_winner(tiny, tmp_path, monkeypatch):
     """train.exam_episodes: the exam_candidates best checks' policies (by the check score) are kept in
     candidates/; after the last episode each is scored on exam_episodes starts of their own and the best
@@ -301,9 +305,34 @@ def test_exam_rescores_the_best_checks_and_keeps_its_winner(tiny, tmp_path, monk
     again = __import__("json").loads((run / EXAM_NAME).read_text())
     assert again["seeds"] == [exam_seed(5, j) for j in (1, 2, 3, 4)] and run_finished(bigger, run, 24)
     assert [c["episode"] for c in again["candidates"]] == [c["episode"] for c in top] and scalars(run) == rows
+    # another tolerance holds the exam again too (lanes checks have no margin: the same choice)
+    tolerant = with_overrides(bigger, ["train.exam_tolerance=1"])
+    assert not run_finished(tolerant, run, 24)
+    train(tolerant, 1, "mpdqn", 5, run, episodes=24, resume=True, progress=False)
+    assert run_finished(tolerant, run, 24) and json_load(run / EXAM_NAME)["exam_tolerance"] == 1
+    assert json_load(run / EXAM_NAME)["policy_episode"] == again["policy_episode"]
     with pytest.raises(UsageError, match="train.exam_episodes"):  # an exam and none do not mix (candidates)
         train(with_overrides(cfg, ["train.exam_episodes=0"]), 1, "mpdqn", 5, run, episodes=24, resume=True,
               progress=False)
+
+
+def test_exam_winner_lets_the_margin_decide_within_the_tolerance():
+    """train.exam_tolerance: candidates within t successes and safe episodes of the best are tied, and the
+    smaller criterion-6 margin (exam_score[2] is minus it) wins among them; 0 keeps the most successes."""
+    from hybridlane.experiments.train import exam_winner
+
+    def row(episode, successes, safe, margin):
+        return {"episode": episode, "exam_score": [successes, safe, -margin, 1.0], "check_score": [21, 21, -margin, 1.0]}
+
+    # s3-g-lk1's exam (docs/agent.md, session 7): 400 of 401 at margin 1.43 against 399 at 0.93
+    results = [row(0, 399, 401, 0.93), row(32, 400, 401, 1.43), row(56, 375, 401, 0.3), row(80, 399, 399, 0.4)]
+    assert exam_winner(results) == 1 and exam_winner(results, 0) == 1
+    assert exam_winner(results, 1) == 0  # 80 is as successful but less safe (399 < 401 - 1)
+    assert exam_winner(results, 2) == 3  # now 80's 399 safe episodes are within the tolerance
+    assert exam_winner(results, 30) == 2
+    # lanes checks score (successes, mean return): no margin, the tolerance changes nothing
+    lanes = [{"episode": e, "exam_score": [s, r], "check_score": [s, r]} for e, s, r in ((0, 9, 1.0), (8, 10, 0.5))]
+    assert exam_winner(lanes, 5) == 1
 
 
 def test_exam_seeds_are_apart_from_training_and_check_seeds():

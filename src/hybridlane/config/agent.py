@@ -118,6 +118,12 @@ class TrainConfig:
         doc="how many of the best checks' policies (by the check score of keep_best) the exam re-scores; kept "
             "in the run's candidates/ until the exam",
     )
+    exam_tolerance: int = param(
+        0, "episodes", "ours (an exam cannot tell 399 of 401 from 400)", lo=0,
+        doc="with criteria checks, the exam's candidates within this many successes and safe episodes of the "
+            "best count as tied, and among them the smaller criterion-6 margin wins (a refine stage's aim); 0 = "
+            "the most successes win",
+    )
     init_policy: str = param(
         "", "", "ours",
         doc="start the actor and critic (and their targets) from this trained policy (a run directory, a "

@@ -25,7 +25,9 @@ episode ends in the ideal lane within ``train.success_offset`` of its centre
 each check, and ``train.keep_best`` keeps the policy of the check with the most successes.
 With ``train.exam_episodes``, the ``train.exam_candidates`` best checks' policies (kept in
 ``candidates/``) are re-scored after the last episode on that many perturbed starts of their
-own, and the best of them becomes ``policy.msgpack`` (``exam.json`` has every score).
+own, and the best of them becomes ``policy.msgpack`` (``exam.json`` has every score);
+``train.exam_tolerance`` lets the smaller criterion-6 margin decide between candidates that pass
+nearly as many (``exam_winner``).
 """
 
 from __future__ import annotations
@@ -57,9 +59,10 @@ V2_INDEX = 2  # Table 3's V2 (lane 2, level with the ego at t = 0) in every scen
 # Config fields that may differ between a run and its resumption (they do not change the learning).
 # Fields a resumed run may change: budgets and intervals, and where the networks start (used at the start
 # only). _check_resume also ignores the refine and curriculum sections: they shape the runs around this one,
-# and a change of train.exam_episodes between two sizes above 0 (the same candidates, another exam).
+# and a change of train.exam_episodes between two sizes above 0 (the same candidates, another exam);
+# train.exam_tolerance only changes the exam's choice, which a resumed run makes again.
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
-                    "train.init_policy"}
+                    "train.init_policy", "train.exam_tolerance"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
 ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
@@ -237,6 +240,25 @@ def rank_candidates(candidates: list[dict[str, Any]], keep: int) -> list[dict[st
     """The ``keep`` best of ``candidates`` (dicts with ``score`` and ``episode``), best first: the higher
     check score, then the later check (as ``train.keep_best`` breaks ties)."""
     return sorted(candidates, key=lambda c: (tuple(c["score"]), c["episode"]), reverse=True)[:keep]
+
+
+def exam_winner(results: list[dict[str, Any]], tolerance: int = 0) -> int:
+    """The index of the exam's winner among ``results`` (run_exam's rows): the higher exam score, then the
+    higher check score, then the later check. With criteria checks (exam scores (successes, safe, minus
+    criterion 6's margin, return)) and ``tolerance`` > 0 (``train.exam_tolerance``), the candidates within
+    ``tolerance`` of the best on both successes and safe episodes count as tied, and among them the
+    smaller margin wins first."""
+    def key(i: int) -> tuple:
+        r = results[i]
+        return tuple(r["exam_score"]), tuple(r["check_score"]), r["episode"]
+
+    if tolerance <= 0 or len(results[0]["exam_score"]) < 4:  # no margin to rank on (lanes checks)
+        return max(range(len(results)), key=key)
+    best_successes = max(r["exam_score"][0] for r in results)
+    best_safe = max(r["exam_score"][1] for r in results)
+    tied = [i for i, r in enumerate(results)
+            if r["exam_score"][0] >= best_successes - tolerance and r["exam_score"][1] >= best_safe - tolerance]
+    return max(tied, key=lambda i: (results[i]["exam_score"][2], key(i)))
 
 
 def _as_list(raw: Any) -> list:
@@ -446,11 +468,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 exam_bar.update(1)
         if exam_bar is not None:
             exam_bar.close()
-        # the higher exam score, then the higher check score, then the later check
-        winner = max(range(len(results)), key=lambda i: (tuple(results[i]["exam_score"]),
-                                                         tuple(results[i]["check_score"]), results[i]["episode"]))
+        winner = exam_winner(results, tc.exam_tolerance)
         write_msgpack(policy_path, POLICY_FORMAT, candidates[winner]["payload"])
-        doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes, "seeds": exam_starts[0],
+        doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes,
+               "exam_tolerance": tc.exam_tolerance, "seeds": exam_starts[0],
                "baseline": exam_baseline, "policy_episode": results[winner]["episode"], "candidates": results}
         atomic_write_bytes(run_dir / EXAM_NAME, (json.dumps(doc, indent=2) + "\n").encode())
 
@@ -626,7 +647,8 @@ def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
         return True
     try:
         exam = json.loads((Path(run_dir) / EXAM_NAME).read_text())
-        return exam["episodes"] >= episodes and exam["exam_episodes"] == cfg.train.exam_episodes
+        return (exam["episodes"] >= episodes and exam["exam_episodes"] == cfg.train.exam_episodes
+                and exam.get("exam_tolerance", 0) == cfg.train.exam_tolerance)
     except (OSError, ValueError, KeyError, TypeError):
         return False
 
