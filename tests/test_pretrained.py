@@ -64,10 +64,10 @@ def test_no_lingering_and_never_alongside_v2(results, name):
     assert crit["v2"]["holds"], crit["v2"]
 
 
-# The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/agent.md, "Refining scenarios
-# 3 and 4"): all four went through refine stages (MANIFEST.json), but in s3 and s4 the inverse-TTC stages
-# that would take them below MOBIL+IDM cost the second change (s3) or the time gap (s4).
-BEHIND_MOBIL = {"s3", "s4"}
+# The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/agent.md, "The edges of Eq. 30
+# and R4's hurry"): all four went through refine stages (MANIFEST.json), but in s4 the inverse-TTC stages
+# that take it below MOBIL+IDM's inverse TTC cost the time gap, and its C stays above MOBIL+IDM's.
+BEHIND_MOBIL = {"s4"}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
