@@ -476,8 +476,17 @@ def test_refine_stages_of_a_config():
         assert (c.agent.epsilon_start, c.agent.epsilon_end, c.agent.epsilon_decay_episodes) == (0.1, 0.1, 0)
         assert refine_stages(c) == []  # a stage has no stages of its own
         assert c.reward.weights.efficiency == cfg.reward.weights.efficiency and c.train == cfg.train
+    assert c2.reward.inverse_ttc_delta_1_margin == c2.reward.inverse_ttc_delta_2_margin == 0.0
+    assert c1.reward.weights.lane_keeping == c2.reward.weights.lane_keeping == cfg.reward.weights.lane_keeping
     only = with_overrides(preset("default"), ["refine.inverse_ttc_episodes=5"])
     assert [name for name, _, _ in refine_stages(only)] == ["inverse-ttc"]
+    # the inverse-TTC stage's margins and R4 scale (docs/agent.md, "The edges of Eq. 30 and R4's hurry")
+    edged = with_overrides(cfg, ["refine.inverse_ttc_delta_1_margin=0.3", "refine.inverse_ttc_delta_2_margin=3",
+                                 "refine.lane_keeping_scale=0.25", "reward.weights.lane_keeping=4"])
+    (_, e1, _), (_, e2, _) = refine_stages(edged)
+    assert (e2.reward.inverse_ttc_delta_1_margin, e2.reward.inverse_ttc_delta_2_margin) == (0.3, 3.0)
+    assert e2.reward.weights.lane_keeping == 1.0 and e1.reward.weights.lane_keeping == 4.0
+    assert e1.reward.inverse_ttc_delta_2_margin == 0.0 and edged.reward.inverse_ttc_delta_2_margin == 0.0
 
 
 def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):

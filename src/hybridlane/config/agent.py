@@ -170,6 +170,19 @@ class RefineConfig:
         0.08, "1/s", "ours: under MOBIL+IDM's 0.10 in every scenario", lo=0.0,
         doc="reward.inverse_ttc_threshold in the inverse-TTC stage: only a time to collision under 12.5 s costs",
     )
+    inverse_ttc_delta_1_margin: float = param(
+        0.0, "m", "ours (docs/agent.md, \"The edges of Eq. 30\")", lo=0.0,
+        doc="reward.inverse_ttc_delta_1_margin in the inverse-TTC stage",
+    )
+    inverse_ttc_delta_2_margin: float = param(
+        0.0, "m", "ours (docs/agent.md, \"The edges of Eq. 30\")", lo=0.0,
+        doc="reward.inverse_ttc_delta_2_margin in the inverse-TTC stage",
+    )
+    lane_keeping_scale: float = param(
+        1.0, "", "ours (docs/agent.md, \"R4's hurry\")", lo=0.0,
+        doc="reward.weights.lane_keeping (R4) times this in the inverse-TTC stage: R4 charges every second "
+            "before the crossing, so at the paper's weight waiting until a car is delta_2 away does not pay",
+    )
     epsilon: float = param(
         0.05, "", "Sec. 3, epsilon-greedy 0.05", lo=0.0, hi=1.0,
         doc="constant epsilon of the stages (the policy already drives; no schedule)",

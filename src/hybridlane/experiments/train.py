@@ -585,8 +585,8 @@ def _to_state_dict(state) -> dict:
 def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     """The refine stages of a run's config, in order: (name, the stage's config, episodes).
 
-    A stage's config is the run's with constant ``refine.epsilon``, the stage's reward weights and no
-    stages of its own; ``train.init_policy`` is set by ``train_and_refine``."""
+    A stage's config is the run's with constant ``refine.epsilon``, the stage's reward weights (and, in
+    the inverse-TTC stage, margins and R4 scale) and no stages of its own; ``train.init_policy`` is set by ``train_and_refine``."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
@@ -596,9 +596,12 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0))
     comfort = dataclasses.replace(base, reward=dataclasses.replace(
         base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)))
+    weights = comfort.reward.weights
     hinge = dataclasses.replace(comfort, reward=dataclasses.replace(
         comfort.reward, inverse_ttc_threshold=r.inverse_ttc_threshold,
-        weights=dataclasses.replace(comfort.reward.weights, inverse_ttc=r.inverse_ttc_weight)))
+        inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin, inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
+        weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
+                                    lane_keeping=weights.lane_keeping * r.lane_keeping_scale)))
     stages = [("comfort", comfort, r.comfort_episodes), ("inverse-ttc", hinge, r.inverse_ttc_episodes)]
     return [stage for stage in stages if stage[2] > 0]
 
