@@ -187,6 +187,11 @@ class RefineConfig:
         0.05, "", "Sec. 3, epsilon-greedy 0.05", lo=0.0, hi=1.0,
         doc="constant epsilon of the stages (the policy already drives; no schedule)",
     )
+    exam_tolerance: int = param(
+        0, "episodes", "ours (docs/agent.md, \"The exam's order\")", lo=0,
+        doc="train.exam_tolerance of the stages (the training before them keeps its own): a stage's aim is "
+            "criterion 6, so a candidate nearly as good on criteria 1-5 with a smaller margin may win",
+    )
 
 
 @dataclass(frozen=True)
