@@ -94,6 +94,19 @@ def test_reward_is_weighted_sum_of_terms():
     assert info["reward_terms"]["lane_changing"] == 20.0
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_r3_floor_scale_in_the_env(backend):
+    """The step of test_reward_is_weighted_sum_of_terms with R3's floor at 6 R^b = -120: -(15 - 5.1)^2."""
+    env = LaneChangeEnv(scenario=1, preset="paper", config={"reward": {"car_following_bound_scale": 6.0}},
+                        backend=backend)
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step((2, np.array([0.3, 1.0])))
+    assert info["reward_terms"]["car_following"] == pytest.approx(-(15.0 - 5.1) ** 2)
+    assert info["reward_terms"]["lane_changing"] == 20.0  # R5 keeps |R^b|
+    terms = np.array([info["reward_terms"][n] for n in TERM_NAMES])
+    assert reward == pytest.approx(terms @ weight_vector(env.cfg))
+
+
 def test_decision_steps_sum_rewards_over_physics_steps():
     fine = LaneChangeEnv(scenario=2, preset="paper")
     coarse = LaneChangeEnv(scenario=2, config={"dynamics": {"decision_steps": 5}}, preset="paper")

@@ -88,6 +88,18 @@ def test_r3_car_following(gap, has_leader, v0, expected):
     assert got == pytest.approx(expected)
 
 
+def test_r3_floor_scale_lowers_only_r3s_floor():
+    """reward.car_following_bound_scale = 2: R3's floor is 2 R^b = -40, so a speed error of 6 m/s costs 36
+    where Eq. 14 stops at 20; R1 and R2 keep R^b's floor (2^R^b)."""
+    deep = with_overrides(CFG, ["reward.car_following_bound_scale=2"])
+    gap, leader = np.array([100.0, 100.0, 50.0]), np.array([False, False, True])
+    v0 = np.array([9.0, 5.0, 10.0])  # errors 6, 10 and 5 (v* = v_f = 15 beyond the headway)
+    assert rewards.car_following(gap, leader, v0, CFG) == pytest.approx([-20.0, -20.0, -20.0])
+    assert rewards.car_following(gap, leader, v0, deep) == pytest.approx([-36.0, -40.0, -25.0])
+    edges = np.array([0.5, 3.0])
+    assert rewards.safety_boundary(edges, deep) == pytest.approx(rewards.safety_boundary(edges, CFG))
+
+
 def test_desired_speed_eq_16_17():
     gaps = np.array([0.0, 10.0, 20.0, 39.99, 40.0, 80.0])
     v = rewards.desired_speed(gaps, np.ones(6, bool), CFG)

@@ -76,6 +76,12 @@ class RewardConfig:
     weights: RewardWeights = section(RewardWeights)
     training_scale: float = param(1e-3, "", "Sec. 3, rewards x 1e-3 in training", lo=0.0, lo_open=True)
     scale_output: bool = param(False, "", "ours", doc="the env returns the weighted total times training_scale")
+    car_following_bound_scale: float = param(
+        1.0, "", "ours (docs/agent.md, \"R3's floor\"); 1 is Eq. 14", lo=1.0,
+        doc="R3's floor is this times R^b: Eq. 14 is flat once the speed error passes sqrt(-R^b) = 4.5 m/s, so "
+            "an ego at a 10 m/s leader's speed 40 m or more behind it (v* = v_f = 15 m/s) feels no pull to "
+            "close up; R1, R2 and R5 keep R^b",
+    )
     lane_changing_form: str = param(
         "sign", "", "DECISIONS.md (Eq. 18 read with the text's sign)", choices=("sign", "speed"),
         doc="sign: +-|R^b| by the direction of v_x; speed: |R^b| v_x / v_x,max towards the ideal lane",

@@ -131,7 +131,7 @@ class Simulation:
         self._thresholds = np.array([rc.delta_1, rc.delta_2])[:, None, None]
         ttc_thresholds = rewards.inverse_ttc_thresholds(rc)  # R1's unless the term's margins widen them
         self._ttc_thresholds = None if ttc_thresholds == (rc.delta_1, rc.delta_2) else ttc_thresholds
-        self._delta_3, self._floor, self._bound = rc.delta_3, 2.0**rc.bound, rc.bound
+        self._delta_3, self._floor, self._r3_bound = rc.delta_3, 2.0**rc.bound, rewards.car_following_bound(rc)
         self._tau, self._standstill = rc.tau, rc.standstill_distance
         self._sign_form, self._r5_magnitude = rc.lane_changing_form == "sign", abs(rc.bound)
         self._vx_max = dyn.lateral_speed_max
@@ -252,7 +252,7 @@ class Simulation:
         rewards.safety_vehicles_rows(dist, p.found, self._thresholds, self._floor, out=out[0], near=near)
         rewards.safety_boundary_rows(p.rows[20:22], self._delta_3, self._floor, out=out[1])
         rewards.car_following_rows(dist[1, 0], p.found[0], data[3, 0], self._tau, self._standstill,
-                                   self._free_flow, self._bound, out=out[2])
+                                   self._free_flow, self._r3_bound, out=out[2])
         rewards.lane_keeping_rows(p.offset, out=out[3])
         rewards.lane_changing_rows(data[2, 0], p.lanes[0], p.target, self._sign_form, self._r5_magnitude,
                                    self._vx_max, out=out[4])

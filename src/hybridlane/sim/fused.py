@@ -33,7 +33,7 @@ from hybridlane.config import Config
 from hybridlane.sim.actions import PROJECTION_TOLERANCE, parameter_bounds
 from hybridlane.sim.kinematics import speed_bounds
 from hybridlane.sim.observation import OBSERVATION_SIZE, normalisation_scale, sentinel_table
-from hybridlane.sim.rewards import TERM_NAMES, inverse_ttc_thresholds, weight_vector
+from hybridlane.sim.rewards import TERM_NAMES, car_following_bound, inverse_ttc_thresholds, weight_vector
 
 NUM_TERMS = len(TERM_NAMES)
 NUM_ROLES = 4
@@ -82,7 +82,8 @@ def constants(cfg: Config, profiled: np.ndarray, weighted_rows: np.ndarray) -> t
     cf[C_HALF_WIDTH], cf[C_VEHICLE_WIDTH], cf[C_VEHICLE_LENGTH] = 0.5 * road.vehicle_width, road.vehicle_width, road.vehicle_length
     cf[C_TTC_CAP], cf[C_SECTION_LENGTH], cf[C_FREE_FLOW] = 1.0 / dyn.dt, road.section_length, road.free_flow_speed
     cf[C_DELTA_1], cf[C_DELTA_2], cf[C_DELTA_3] = rc.delta_1, rc.delta_2, rc.delta_3
-    cf[C_FLOOR], cf[C_BOUND], cf[C_TAU], cf[C_STANDSTILL] = 2.0**rc.bound, rc.bound, rc.tau, rc.standstill_distance
+    cf[C_FLOOR], cf[C_TAU], cf[C_STANDSTILL] = 2.0**rc.bound, rc.tau, rc.standstill_distance
+    cf[C_BOUND] = car_following_bound(rc)  # R3's floor
     cf[C_R5_MAGNITUDE], cf[C_VX_MAX] = abs(rc.bound), dyn.lateral_speed_max
     cf[C_TERMINAL_PENALTY], cf[C_TIME_LIMIT] = rc.terminal_penalty, cfg.episode.max_time - 1e-9
     cf[C_OUT_SCALE] = rc.training_scale if rc.scale_output else 1.0

@@ -88,10 +88,16 @@ def car_following_rows(gap, has_leader, vy0, tau: float, standstill: float, v_f:
 
 
 def car_following(gap: np.ndarray, has_leader: np.ndarray, vy0: np.ndarray, cfg: Config) -> np.ndarray:
-    """R3 (Eq. 14): max(R^b, -(v* - v_y0)^2), the gap to the current leader V1 centre to centre."""
+    """R3 (Eq. 14): max(R^b, -(v* - v_y0)^2), the gap to the current leader V1 centre to centre; the floor
+    is ``car_following_bound`` (R^b unless ``reward.car_following_bound_scale`` lowers it)."""
     rc = cfg.reward
     return car_following_rows(gap, has_leader, vy0, rc.tau, rc.standstill_distance, cfg.road.free_flow_speed,
-                              rc.bound)
+                              car_following_bound(rc))
+
+
+def car_following_bound(rc) -> float:
+    """R3's floor: R^b times ``reward.car_following_bound_scale`` (1 = Eq. 14)."""
+    return rc.bound * rc.car_following_bound_scale
 
 
 def lane_keeping(x0: np.ndarray, ideal_centre: np.ndarray) -> np.ndarray:
