@@ -476,10 +476,12 @@ def test_refine_stages_of_a_config():
         assert (c.agent.epsilon_start, c.agent.epsilon_end, c.agent.epsilon_decay_episodes) == (0.1, 0.1, 0)
         assert refine_stages(c) == []  # a stage has no stages of its own
         assert c.reward.weights.efficiency == cfg.reward.weights.efficiency and c.train == cfg.train
-    # the stages' exam tolerance is refine's; the training before them keeps train's
+    # the stages' exam tolerance is the larger of refine's and train's; the training before them keeps train's
     tolerant = with_overrides(cfg, ["refine.exam_tolerance=2", "train.exam_tolerance=1"])
     assert [c.train.exam_tolerance for _, c, _ in refine_stages(tolerant)] == [2, 2]
     assert tolerant.train.exam_tolerance == 1
+    wider = with_overrides(tolerant, ["train.exam_tolerance=3"])
+    assert [c.train.exam_tolerance for _, c, _ in refine_stages(wider)] == [3, 3]
     assert c2.reward.inverse_ttc_delta_1_margin == c2.reward.inverse_ttc_delta_2_margin == 0.0
     assert c1.reward.weights.lane_keeping == c2.reward.weights.lane_keeping == cfg.reward.weights.lane_keeping
     only = with_overrides(preset("default"), ["refine.inverse_ttc_episodes=5"])

@@ -189,8 +189,9 @@ class RefineConfig:
     )
     exam_tolerance: int = param(
         0, "episodes", "ours (docs/agent.md, \"The exam's order\")", lo=0,
-        doc="train.exam_tolerance of the stages (the training before them keeps its own): a stage's aim is "
-            "criterion 6, so a candidate nearly as good on criteria 1-5 with a smaller margin may win",
+        doc="the stages hold their exams with the larger of this and train.exam_tolerance (the training before "
+            "them with train's alone): a stage's aim is criterion 6, so a candidate nearly as good on criteria "
+            "1-5 with a smaller margin may win",
     )
 
 

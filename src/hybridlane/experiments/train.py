@@ -585,7 +585,7 @@ def _to_state_dict(state) -> dict:
 def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     """The refine stages of a run's config, in order: (name, the stage's config, episodes).
 
-    A stage's config is the run's with constant ``refine.epsilon``, ``refine.exam_tolerance``, the stage's
+    A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances, the stage's
     reward weights (and, in the inverse-TTC stage, margins and R4 scale) and no stages of its own; ``train.init_policy`` is set by ``train_and_refine``."""
     import dataclasses
 
@@ -593,7 +593,7 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 
     r = cfg.refine
     base = dataclasses.replace(
-        cfg, refine=RefineConfig(), train=dataclasses.replace(cfg.train, exam_tolerance=r.exam_tolerance),
+        cfg, refine=RefineConfig(), train=dataclasses.replace(cfg.train, exam_tolerance=max(cfg.train.exam_tolerance, r.exam_tolerance)),
         agent=dataclasses.replace(cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0))
     comfort = dataclasses.replace(base, reward=dataclasses.replace(
         base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)))
