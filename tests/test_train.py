@@ -12,7 +12,7 @@ from hybridlane.agents import enable_compilation_cache, load_policy
 from hybridlane.config import load_config, preset, to_dict, with_overrides
 from hybridlane.experiments import UsageError
 from hybridlane.experiments import train as train_module
-from hybridlane.experiments.train import EXPECTED_LANES, episode_success, greedy_episode, train
+from hybridlane.experiments.train import EXAM_NAME, EXPECTED_LANES, episode_success, greedy_episode, train
 
 # A tiny, quick configuration: a short section (episodes of ~15 decisions), small networks.
 TINY = [
@@ -422,7 +422,7 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
 
 
 def test_comparison_margin_and_the_criteria_score():
-    from hybridlane.experiments.train import check_score, comparison_margin
+    from hybridlane.experiments.train import MARGIN_MEASURES, check_score, comparison_margin
 
     baseline = {"comfort": 0.6, "max_inverse_ttc": 0.05}
     checks = [{"success": True, "return": -10.0, "comfort": 0.2, "max_inverse_ttc": 0.05},
@@ -439,6 +439,9 @@ def test_comparison_margin_and_the_criteria_score():
     assert check_score(checks) > check_score(smoother)  # the return decides without a baseline
     more = [dict(checks[0]), dict(checks[0])]
     assert check_score(more, baseline) > check_score(smoother, baseline)  # successes come first
+    # train.margin_measures = "comfort": C's ratio alone, 0.3 / 0.6
+    assert comparison_margin(checks, baseline, MARGIN_MEASURES["comfort"]) == pytest.approx(0.5)
+    assert check_score(checks, baseline, MARGIN_MEASURES["comfort"])[2] == pytest.approx(-0.5)
 
 
 def test_check_baseline_is_mobil_idm_at_its_own_decision_step():
@@ -459,6 +462,23 @@ def test_check_baseline_is_mobil_idm_at_its_own_decision_step():
     assert got["comfort"] == pytest.approx(np.mean([metrics.comfort(t) for t in tables]), rel=1e-12)
     assert got["max_inverse_ttc"] == pytest.approx(np.mean([metrics.max_inverse_ttc(t, paper) for t in tables]), rel=1e-12)
     assert 0.05 < got["max_inverse_ttc"] < 0.5 and got["comfort"] > 0.05
+
+
+def test_margin_measures_comfort_scores_checks_and_the_exam_on_c_alone(tiny, tmp_path):
+    """train.margin_measures = comfort: each check's and exam candidate's score carries minus C's ratio to
+    MOBIL+IDM's (not the larger of C's and the inverse TTC's); the training itself is unchanged."""
+    cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=2", "train.check_success=criteria",
+                                "train.exam_episodes=2", "train.exam_candidates=2"])
+    both = train(cfg, 1, "mpdqn", 5, tmp_path / "both", episodes=16, progress=False)
+    on_c = train(with_overrides(cfg, ["train.margin_measures=comfort"]), 1, "mpdqn", 5, tmp_path / "c", episodes=16,
+                 progress=False)
+    for run, ratio in ((both, lambda c, b: max(c["exam_comfort"] / b["comfort"],
+                                               c["exam_max_inverse_ttc"] / b["max_inverse_ttc"])),
+                       (on_c, lambda c, b: c["exam_comfort"] / b["comfort"])):
+        exam = json_load(run / EXAM_NAME)
+        for c in exam["candidates"]:
+            assert c["exam_score"][2] == pytest.approx(-ratio(c, exam["baseline"]))
+    assert [r["return"] for r in scalars(both)] == [r["return"] for r in scalars(on_c)]
 
 
 def test_refine_stages_of_a_config():
@@ -482,6 +502,11 @@ def test_refine_stages_of_a_config():
     assert tolerant.train.exam_tolerance == 1
     wider = with_overrides(tolerant, ["train.exam_tolerance=3"])
     assert [c.train.exam_tolerance for _, c, _ in refine_stages(wider)] == [3, 3]
+    # the comfort stage's margin: refine.comfort_stage_margin = comfort ranks it on C; the inverse-TTC stage on both
+    assert [c.train.margin_measures for _, c, _ in refine_stages(cfg)] == ["both", "both"]
+    on_c = with_overrides(cfg, ["refine.comfort_stage_margin=comfort"])
+    assert [c.train.margin_measures for _, c, _ in refine_stages(on_c)] == ["comfort", "both"]
+    assert on_c.train.margin_measures == "both"
     assert c2.reward.inverse_ttc_delta_1_margin == c2.reward.inverse_ttc_delta_2_margin == 0.0
     assert c1.reward.weights.lane_keeping == c2.reward.weights.lane_keeping == cfg.reward.weights.lane_keeping
     only = with_overrides(preset("default"), ["refine.inverse_ttc_episodes=5"])
@@ -569,7 +594,7 @@ def test_a_fine_tune_keeps_its_starting_policy_unless_a_check_beats_it(tiny, tmp
 
     first = train(tiny, 1, "mpdqn", 5, tmp_path / "first", episodes=8, progress=False)
     scores = iter(range(100, 0, -1))  # every check scores lower than the one before
-    monkeypatch.setattr(train_module, "check_score", lambda checks, baseline=None: (next(scores), 0.0))
+    monkeypatch.setattr(train_module, "check_score", lambda checks, baseline=None, measures=None: (next(scores), 0.0))
     cfg = with_overrides(tiny, [f"train.init_policy={first}", "train.keep_best=true"])
     tuned = train(cfg, 1, "mpdqn", 6, tmp_path / "tuned", episodes=8, progress=False)
     assert read_msgpack(tuned / "policy.msgpack", POLICY_FORMAT)["episode"] == 0
@@ -578,6 +603,6 @@ def test_a_fine_tune_keeps_its_starting_policy_unless_a_check_beats_it(tiny, tmp
                     leaves((load_policy(tuned).actor_params, load_policy(tuned).critic_params))):
         np.testing.assert_array_equal(x, y)
     scores = iter(range(1, 100))  # every check beats the one before: the last is kept
-    monkeypatch.setattr(train_module, "check_score", lambda checks, baseline=None: (next(scores), 0.0))
+    monkeypatch.setattr(train_module, "check_score", lambda checks, baseline=None, measures=None: (next(scores), 0.0))
     later = train(cfg, 1, "mpdqn", 6, tmp_path / "later", episodes=8, progress=False)
     assert read_msgpack(later / "policy.msgpack", POLICY_FORMAT)["episode"] == 8

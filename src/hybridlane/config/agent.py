@@ -124,6 +124,11 @@ class TrainConfig:
             "best count as tied, and among them the smaller criterion-6 margin wins (a refine stage's aim); 0 = "
             "the most successes win",
     )
+    margin_measures: str = param(
+        "both", "", "ours (docs/agent.md, \"The comfort stage's margin\")", choices=("both", "comfort"),
+        doc="with criteria checks, what criterion 6's margin in a check's score (and the exam's) counts: both = "
+            "the larger of C and the maximum inverse TTC as multiples of MOBIL+IDM's; comfort = C's alone",
+    )
     init_policy: str = param(
         "", "", "ours",
         doc="start the actor and critic (and their targets) from this trained policy (a run directory, a "
@@ -186,6 +191,11 @@ class RefineConfig:
     epsilon: float = param(
         0.05, "", "Sec. 3, epsilon-greedy 0.05", lo=0.0, hi=1.0,
         doc="constant epsilon of the stages (the policy already drives; no schedule)",
+    )
+    comfort_stage_margin: str = param(
+        "both", "", "ours (docs/agent.md, \"The comfort stage's margin\")", choices=("both", "comfort"),
+        doc="train.margin_measures of the comfort stage: both (sessions 4-7) lets the start's lower inverse TTC "
+            "outrank a smoother policy; comfort ranks on C, the stage's aim (the inverse-TTC stage counts both)",
     )
     exam_tolerance: int = param(
         0, "episodes", "ours (docs/agent.md, \"The exam's order\")", lo=0,

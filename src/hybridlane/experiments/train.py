@@ -168,11 +168,17 @@ def check_baseline(scenario: int, cfg: Config, seeds: list[int], perturb: list[b
             "max_inverse_ttc": float(np.mean([max_inverse_ttc(t, base_cfg) for t in tables]))}
 
 
-def comparison_margin(checks: list[dict[str, Any]], baseline: dict[str, float]) -> float:
-    """Criterion 6's margin: the larger of the check's mean C and mean maximum inverse TTC, each as a
-    multiple of MOBIL+IDM's on the same starts; below 1 when the policy is below MOBIL+IDM on both."""
+# train.margin_measures: the measures criterion 6's margin counts in a check's score
+MARGIN_MEASURES = {"both": ("comfort", "max_inverse_ttc"), "comfort": ("comfort",)}
+
+
+def comparison_margin(checks: list[dict[str, Any]], baseline: dict[str, float],
+                      measures: tuple[str, ...] = MARGIN_MEASURES["both"]) -> float:
+    """Criterion 6's margin: the larger of the check's mean C and mean maximum inverse TTC (of
+    ``measures``), each as a multiple of MOBIL+IDM's on the same starts; below 1 when the policy is below
+    MOBIL+IDM on both."""
     means = check_means(checks, baseline)
-    return max(means[name] / baseline[name] for name in ("comfort", "max_inverse_ttc"))
+    return max(means[name] / baseline[name] for name in measures)
 
 
 def check_means(checks: list[dict[str, Any]], baseline: dict[str, float]) -> dict[str, float]:
@@ -285,16 +291,18 @@ def run_checks(controller, scenario: int, cfg: Config, starts: tuple[list[int], 
     return [greedy_episode(controller, scenario, cfg, perturb=p, seed=s) for s, p in zip(*starts)]
 
 
-def check_score(checks: list[dict[str, Any]], baseline: dict[str, float] | None = None) -> tuple:
+def check_score(checks: list[dict[str, Any]], baseline: dict[str, float] | None = None,
+                measures: tuple[str, ...] = MARGIN_MEASURES["both"]) -> tuple:
     """A check's score for ``train.keep_best``, larger is better: (successful episodes, mean return); with
     criteria checks' ``baseline`` (``check_baseline``), (successes, safe episodes, minus criterion 6's
     margin, mean return): of two checks with as many successes the safer one wins, then the one nearer
-    MOBIL+IDM's C and inverse TTC (a policy that leaves the road early must not win on a low ITTC)."""
+    MOBIL+IDM's C and inverse TTC (a policy that leaves the road early must not win on a low ITTC); the
+    margin counts ``measures`` (``train.margin_measures``)."""
     successes, mean_return = sum(bool(c["success"]) for c in checks), float(np.mean([c["return"] for c in checks]))
     if baseline is None:
         return successes, mean_return
     safe = sum(not (c["collision"] or c["boundary_exit"]) for c in checks)
-    return successes, safe, -comparison_margin(checks, baseline), mean_return
+    return successes, safe, -comparison_margin(checks, baseline, measures), mean_return
 
 
 class _Stop:
@@ -399,6 +407,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     [False] + [True] * (tc.check_episodes - 1))
     exam_starts = ([exam_seed(seed, j) for j in range(1, tc.exam_episodes + 1)], [True] * tc.exam_episodes)
     baseline = check_baseline(scenario, cfg, *check_starts) if tc.check_success == "criteria" else None
+    measures = MARGIN_MEASURES[tc.margin_measures]
     e = tc.num_envs
     env = LaneChangeVectorEnv(e, scenario, cfg)
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
@@ -429,7 +438,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         live = Policy(cfg, state.actor, state.critic, scenario, algo, episode, agent=agent)
         checks = run_checks(live, scenario, cfg, check_starts)
         greedy = checks[0]
-        score = greedy["check_score"] = check_score(checks, baseline)
+        score = greedy["check_score"] = check_score(checks, baseline, measures=measures)
         if baseline is not None:
             greedy["check_metrics"] = check_means(checks, baseline)
         payload = None
@@ -459,7 +468,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                           scenario, algo, c["episode"], agent=agent)
             checks = run_checks(live, scenario, cfg, exam_starts)
             results.append({
-                "episode": c["episode"], "check_score": list(c["score"]), "exam_score": list(check_score(checks, exam_baseline)),
+                "episode": c["episode"], "check_score": list(c["score"]), "exam_score": list(check_score(checks, exam_baseline, measures=measures)),
                 "exam_successes": sum(bool(x["success"]) for x in checks),
                 **({f"exam_{name}": mean for name, mean in check_means(checks, exam_baseline).items()}
                    if exam_baseline is not None else {}),
@@ -596,9 +605,11 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         cfg, refine=RefineConfig(), train=dataclasses.replace(cfg.train, exam_tolerance=max(cfg.train.exam_tolerance, r.exam_tolerance)),
         agent=dataclasses.replace(cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0))
     comfort = dataclasses.replace(base, reward=dataclasses.replace(
-        base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)))
+        base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)),
+        train=dataclasses.replace(base.train, margin_measures=(
+            "comfort" if r.comfort_stage_margin == "comfort" else base.train.margin_measures)))
     weights = comfort.reward.weights
-    hinge = dataclasses.replace(comfort, reward=dataclasses.replace(
+    hinge = dataclasses.replace(comfort, train=base.train, reward=dataclasses.replace(
         comfort.reward, inverse_ttc_threshold=r.inverse_ttc_threshold,
         inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin, inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
         weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
