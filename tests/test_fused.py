@@ -36,7 +36,7 @@ VARIANTS = [  # (preset, overrides): the options that change the step's arithmet
     ("default", {"reward": {"inverse_ttc_threshold": 0.05, "weights": {"inverse_ttc": 100.0}}}),
     ("default", {"reward": {"inverse_ttc_delta_1_margin": 0.5, "inverse_ttc_delta_2_margin": 4.0,
                             "weights": {"inverse_ttc": 100.0}}}),
-    ("default", {"reward": {"car_following_bound_scale": 3.0}}),
+    ("default", {"reward": {"car_following_bound_scale": 3.0, "lane_keeping_cap": 1.2}}),
 ]
 
 

@@ -106,6 +106,14 @@ def test_desired_speed_eq_16_17():
     assert v == pytest.approx([0.0, 0.0, 5.0, 14.995, 15.0, 15.0])
 
 
+def test_r4_cap():
+    """reward.lane_keeping_cap = 1 m: -min(offset^2, 1); within 1 m of the centre as Eq. 17."""
+    capped = with_overrides(CFG, ["reward.lane_keeping_cap=1"])
+    x0, centre = np.array([2.875, 1.875, 1.875, 2.375]), np.array([1.875, 1.875, 5.625, 1.875])
+    assert rewards.lane_keeping(x0, centre, capped) == pytest.approx([-1.0, 0.0, -1.0, -0.25])
+    assert rewards.lane_keeping(x0, centre, CFG) == pytest.approx([-1.0, 0.0, -(3.75**2), -0.25])
+
+
 def test_r4_lane_keeping():
     got = rewards.lane_keeping(np.array([2.875, 1.875, 1.875]), np.array([1.875, 1.875, 5.625]))
     assert got == pytest.approx([-1.0, 0.0, -(3.75**2)])

@@ -100,14 +100,20 @@ def car_following_bound(rc) -> float:
     return rc.bound * rc.car_following_bound_scale
 
 
-def lane_keeping(x0: np.ndarray, ideal_centre: np.ndarray) -> np.ndarray:
-    """R4 (Eq. 17): -(x_0 - p_c*)^2."""
-    return lane_keeping_rows(x0 - ideal_centre)
+def lane_keeping(x0: np.ndarray, ideal_centre: np.ndarray, cfg: Config | None = None) -> np.ndarray:
+    """R4 (Eq. 17): -(x_0 - p_c*)^2, at most ``reward.lane_keeping_cap`` squared when there is one."""
+    return lane_keeping_rows(x0 - ideal_centre, lane_keeping_cap2(cfg.reward) if cfg is not None else np.inf)
 
 
-def lane_keeping_rows(offset: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """R4 from the offset x_0 - p_c*."""
+def lane_keeping_cap2(rc) -> float:
+    """The square of R4's cap (m^2): inf when ``reward.lane_keeping_cap`` is 0 (Eq. 17)."""
+    return rc.lane_keeping_cap**2 if rc.lane_keeping_cap > 0 else np.inf
+
+
+def lane_keeping_rows(offset: np.ndarray, cap2: float = np.inf, out: np.ndarray | None = None) -> np.ndarray:
+    """R4 from the offset x_0 - p_c*, the squared offset capped at ``cap2``."""
     out = np.square(offset, out=out)
+    np.minimum(out, cap2, out=out)
     return np.negative(out, out=out)
 
 
