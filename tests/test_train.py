@@ -541,6 +541,21 @@ def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):
     assert not training_done(longer, 1, out, 8)
     train_and_refine(longer, 1, "mpdqn", 5, out, episodes=8, resume=True, progress=False)
     assert scalars(final)[:4] == before and len(scalars(final)) == 8
+    # a stage stopped before its first checkpoint (scalars, config, no checkpoint) starts over, as if new
+    from hybridlane.agents.checkpoint import CHECKPOINT_NAME
+    from hybridlane.experiments.train import discard_unstarted
+
+    whole = scalars(final)
+    (final / CHECKPOINT_NAME).unlink()
+    lines = (final / "scalars.csv").read_text().splitlines(keepends=True)
+    (final / "scalars.csv").write_text("".join(lines[:4]))  # the header and 3 episodes
+    (final / "notes.txt").write_text("a user's file")
+    assert not training_done(longer, 1, out, 8)
+    train_and_refine(longer, 1, "mpdqn", 5, out, episodes=8, resume=True, progress=False)
+    assert scalars(final) == whole  # the same 8 episodes again, from the comfort stage's policy
+    assert (final / "notes.txt").read_text() == "a user's file"  # only what train writes goes
+    discard_unstarted(final)  # a run with its checkpoint is left alone
+    assert (final / "scalars.csv").exists() and (final / CHECKPOINT_NAME).exists()
 
 
 def test_curriculum_trains_scenario_3_from_a_scenario_1_policy(tiny, tmp_path, capsys):

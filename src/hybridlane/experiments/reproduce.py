@@ -108,7 +108,9 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                 policies[(label(algo, "default"), scenario, seed)] = f"pretrained:s{scenario}"
     else:
         from hybridlane.agents.checkpoint import CHECKPOINT_NAME
-        from hybridlane.experiments.train import curriculum_source, final_run_dir, train_and_refine, training_done
+        from hybridlane.experiments.train import (
+            curriculum_source, discard_unstarted, final_run_dir, train_and_refine, training_done,
+        )
 
         jobs = [(s, a, p, seed) for s in plan.scenarios for p in plan.presets
                 for a in _algos(plan, p) for seed in plan.seeds_for(p)]
@@ -125,7 +127,9 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
             source_episodes = _budget(plan, preset_name, cfg, source) if source else None
             if training_done(cfg, scenario, run_dir, episodes):
                 _stage(f"train {i}/{len(jobs)}: {what}: finished run reused")
-            elif plan.jobs == 1:
+                continue
+            discard_unstarted(run_dir)  # a run stopped before its first checkpoint starts over
+            if plan.jobs == 1:
                 _stage(f"train {i}/{len(jobs)}: {what}" + (f", from scenario {source}'s policy" if source else ""))
                 train_and_refine(cfg, scenario, algo, seed, run_dir, episodes=episodes,
                                  resume=(run_dir / CHECKPOINT_NAME).exists(), progress=progress,

@@ -686,7 +686,8 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     (``source_episodes`` long), else one trained first in ``curriculum_dir(out_dir, source)``; a
     ``train.init_policy`` in ``config`` is the start instead.
     ``episodes`` is the scenario's own training, not the source's.
-    With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes."""
+    With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes; a stage or
+    source interrupted before its first checkpoint starts over (``discard_unstarted``)."""
     import dataclasses
 
     from hybridlane.agents.checkpoint import CHECKPOINT_NAME
@@ -706,6 +707,7 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
             if source_run is None or not training_done(plain, source, source_run, source_episodes):
                 source_run = curriculum_dir(run_dir, source)
                 if not training_done(plain, source, source_run, source_episodes):
+                    discard_unstarted(source_run)
                     print(f"scenario {scenario} starts from a scenario-{source} policy (curriculum.scenario_3_from): "
                           f"training scenario {source} first in {source_run}", file=sys.stderr, flush=True)
                     train_and_refine(plain, source, algo, seed, source_run, episodes=source_episodes,
@@ -719,10 +721,28 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
         where = stage_dir(run_dir, name)
         stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(stage_cfg.train, init_policy=str(previous)))
         if not run_finished(stage_cfg, where, n):
+            discard_unstarted(where)  # a stage stopped before its first checkpoint starts over
             started = (where / CHECKPOINT_NAME).exists()
             train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
         previous = where
     return previous
+
+
+def discard_unstarted(run_dir: str | Path) -> None:
+    """Clear what a run interrupted before its first checkpoint left in ``run_dir`` (there is nothing to
+    resume from: it starts over). Only the files ``train`` writes go; a directory with a checkpoint is left
+    alone. For directories a command owns: a stage's, a curriculum source's, ``reproduce``'s runs."""
+    import shutil
+
+    from hybridlane.agents.checkpoint import BEST_POLICY_NAME, CHECKPOINT_NAME, POLICY_NAME
+
+    run_dir = Path(run_dir)
+    if (run_dir / CHECKPOINT_NAME).exists():
+        return
+    for name in ("scalars.csv", "run.json", "config.toml", BEST_POLICY_NAME, POLICY_NAME, EXAM_NAME):
+        (run_dir / name).unlink(missing_ok=True)
+    for name in (CANDIDATES_DIR, "tb"):
+        shutil.rmtree(run_dir / name, ignore_errors=True)
 
 
 def _refuse_a_held_run(run_dir: Path) -> None:
