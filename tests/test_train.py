@@ -330,6 +330,9 @@ def test_exam_winner_lets_the_margin_decide_within_the_tolerance():
     assert exam_winner(results, 1) == 0  # 80 is as successful but less safe (399 < 401 - 1)
     assert exam_winner(results, 2) == 3  # now 80's 399 safe episodes are within the tolerance
     assert exam_winner(results, 30) == 2
+    # the most successful is not the safest (results/s8-c, s2 seed 0): the tie is around the most successful
+    apart = [row(0, 197, 197, 4.0), row(8, 150, 200, 0.5), row(16, 196, 196, 3.0)]
+    assert exam_winner(apart, 2) == 2 and exam_winner(apart) == 0
     # lanes checks score (successes, mean return): no margin, the tolerance changes nothing
     lanes = [{"episode": e, "exam_score": [s, r], "check_score": [s, r]} for e, s, r in ((0, 9, 1.0), (8, 10, 0.5))]
     assert exam_winner(lanes, 5) == 1

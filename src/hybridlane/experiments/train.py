@@ -252,16 +252,16 @@ def exam_winner(results: list[dict[str, Any]], tolerance: int = 0) -> int:
     """The index of the exam's winner among ``results`` (run_exam's rows): the higher exam score, then the
     higher check score, then the later check. With criteria checks (exam scores (successes, safe, minus
     criterion 6's margin, return)) and ``tolerance`` > 0 (``train.exam_tolerance``), the candidates within
-    ``tolerance`` of the best on both successes and safe episodes count as tied, and among them the
-    smaller margin wins first."""
+    ``tolerance`` of the best (most successes, then most safe episodes) on both successes and safe
+    episodes count as tied, and among them the smaller margin wins first."""
     def key(i: int) -> tuple:
         r = results[i]
         return tuple(r["exam_score"]), tuple(r["check_score"]), r["episode"]
 
     if tolerance <= 0 or len(results[0]["exam_score"]) < 4:  # no margin to rank on (lanes checks)
         return max(range(len(results)), key=key)
-    best_successes = max(r["exam_score"][0] for r in results)
-    best_safe = max(r["exam_score"][1] for r in results)
+    # the best candidate's own counts, not the best of each count: those may be two candidates' and leave none tied
+    best_successes, best_safe = max(tuple(r["exam_score"][:2]) for r in results)
     tied = [i for i, r in enumerate(results)
             if r["exam_score"][0] >= best_successes - tolerance and r["exam_score"][1] >= best_safe - tolerance]
     return max(tied, key=lambda i: (results[i]["exam_score"][2], key(i)))
