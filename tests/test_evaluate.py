@@ -189,3 +189,10 @@ def test_decision_step_follows_the_controller():
     cfg = with_overrides(CFG, ["dynamics.decision_steps=3"])
     assert ev.evaluation_config(MobilIdmController(cfg), cfg).dynamics.decision_steps == 1
     assert ev.evaluation_config(FakePolicy(), cfg).dynamics.decision_steps == 5
+
+
+def test_trained_config_is_the_policys_own_else_the_fallback():
+    fallback = with_overrides(preset("default"), ["reward.tau=1.5"])
+    assert ev.trained_config(MobilIdmController(preset("paper")), fallback) is fallback  # MOBIL+IDM was not trained
+    policy = ev.make_controller("pretrained:s1", 1, fallback)
+    assert ev.trained_config(policy, fallback) is policy.config and policy.config.reward.tau == 2.0

@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hybridlane.config import Config, preset
+from hybridlane.config import preset
 from hybridlane.experiments.criteria import check_criteria, details_table
-from hybridlane.experiments.evaluate import evaluate, make_controller
+from hybridlane.experiments.evaluate import evaluate, make_controller, trained_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1 or args.seed < 0:
         parser.error("--episodes must be at least 1 and --seed non-negative")
     policy = make_controller(args.policy, args.scenario, preset("default"))
-    cfg = policy.config if isinstance(getattr(policy, "config", None), Config) else preset("default")
+    cfg = trained_config(policy, preset("default"))
     runs = {}
     for name, controller in (("policy", policy), ("mobil-idm", make_controller("mobil-idm", args.scenario, cfg))):
         runs[name] = evaluate(controller, args.scenario, args.episodes, args.seed, cfg, progress=not args.no_progress,

@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 from hybridlane.config import Config, preset
-from hybridlane.experiments.evaluate import evaluate, make_controller
+from hybridlane.experiments.evaluate import evaluate, make_controller, trained_config
 from hybridlane.experiments.metrics import inverse_ttc_per_vehicle
 
 
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1 or args.seed < 0:
         parser.error("--episodes must be at least 1 and --seed non-negative")
     controller = make_controller(args.policy, args.scenario, preset("default"))
-    cfg = controller.config if isinstance(getattr(controller, "config", None), Config) else preset("default")
+    cfg = trained_config(controller, preset("default"))
     result = evaluate(controller, args.scenario, args.episodes, args.seed, cfg, progress=False, keep_tables=True)
     peaks = [peak(table, result.config) for table in result.tables]
     print("| episode | peak (1/s) | vehicle | case | t (s) | dx (m) | dy (m) | ego v_x (m/s) | dv_y (m/s) |")

@@ -92,6 +92,12 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [seed] + derived
 
 
+def trained_config(controller, fallback: Config) -> Config:
+    """The configuration a trained policy was trained with (``controller.config``), else ``fallback``."""
+    own = getattr(controller, "config", None)
+    return own if isinstance(own, Config) else fallback
+
+
 def evaluation_config(controller, config: Config) -> Config:
     """``config`` with the controller's decision step (contract 1), if it names one."""
     steps = getattr(controller, "decision_steps", None)
@@ -360,8 +366,8 @@ def run(args) -> int:
     cfg = load_config(args.config, args.preset)
     if args.policy is not None:
         controller = make_controller(args.policy, scenario or 0, cfg)
-        if not user_config and isinstance(getattr(controller, "config", None), Config):
-            cfg = controller.config  # evaluate under the configuration it was trained with
+        if not user_config:
+            cfg = trained_config(controller, cfg)  # evaluate under the configuration it was trained with
         if scenario is None:
             scenario = getattr(controller, "scenario", None)
     cfg = with_overrides(cfg, args.overrides)

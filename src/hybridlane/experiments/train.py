@@ -468,7 +468,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                           scenario, algo, c["episode"], agent=agent)
             checks = run_checks(live, scenario, cfg, exam_starts)
             results.append({
-                "episode": c["episode"], "check_score": list(c["score"]), "exam_score": list(check_score(checks, exam_baseline, measures=measures)),
+                "episode": c["episode"], "check_score": list(c["score"]),
+                "exam_score": list(check_score(checks, exam_baseline, measures=measures)),
                 "exam_successes": sum(bool(x["success"]) for x in checks),
                 **({f"exam_{name}": mean for name, mean in check_means(checks, exam_baseline).items()}
                    if exam_baseline is not None else {}),
@@ -594,15 +595,17 @@ def _to_state_dict(state) -> dict:
 def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     """The refine stages of a run's config, in order: (name, the stage's config, episodes).
 
-    A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances, the stage's
-    reward weights (and, in the inverse-TTC stage, margins and R4 scale) and no stages of its own; ``train.init_policy`` is set by ``train_and_refine``."""
+    A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
+    the stage's reward weights (and, in the inverse-TTC stage, margins and R4 scale) and no stages of its
+    own; ``train.init_policy`` is set by ``train_and_refine``."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
 
     r = cfg.refine
+    tolerance = max(cfg.train.exam_tolerance, r.exam_tolerance)
     base = dataclasses.replace(
-        cfg, refine=RefineConfig(), train=dataclasses.replace(cfg.train, exam_tolerance=max(cfg.train.exam_tolerance, r.exam_tolerance)),
+        cfg, refine=RefineConfig(), train=dataclasses.replace(cfg.train, exam_tolerance=tolerance),
         agent=dataclasses.replace(cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0))
     comfort = dataclasses.replace(base, reward=dataclasses.replace(
         base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)),
@@ -611,7 +614,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     weights = comfort.reward.weights
     hinge = dataclasses.replace(comfort, train=base.train, reward=dataclasses.replace(
         comfort.reward, inverse_ttc_threshold=r.inverse_ttc_threshold,
-        inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin, inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
+        inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
+        inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
         weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
                                     lane_keeping=weights.lane_keeping * r.lane_keeping_scale)))
     stages = [("comfort", comfort, r.comfort_episodes), ("inverse-ttc", hinge, r.inverse_ttc_episodes)]
