@@ -238,6 +238,11 @@ def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():
          {"score": (5, -3.0), "episode": 16}]
     assert [x["episode"] for x in rank_candidates(c, 3)] == [8, 16, 12]
     assert [x["episode"] for x in rank_candidates(c, 10)] == [8, 16, 12, 4]
+    # a fine-tune's start (pinned) takes the last place when it ranks lower, and only then
+    assert [x["episode"] for x in rank_candidates(c, 3, pinned=4)] == [8, 16, 4]
+    assert [x["episode"] for x in rank_candidates(c, 3, pinned=16)] == [8, 16, 12]
+    assert [x["episode"] for x in rank_candidates(c, 1, pinned=4)] == [4]
+    assert [x["episode"] for x in rank_candidates(c, 3, pinned=99)] == [8, 16, 12]
 
 
 def json_load(path):
@@ -523,6 +528,37 @@ def test_refine_stages_of_a_config():
     assert e1.reward.inverse_ttc_delta_2_margin == 0.0 and edged.reward.inverse_ttc_delta_2_margin == 0.0
 
 
+def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path):
+    """refine.inverse_ttc_stages > 1: that many inverse-TTC stages, alike but for the threshold, which steps
+    from refine.inverse_ttc_threshold_first down to refine.inverse_ttc_threshold; each starts from the last."""
+    from hybridlane.config import ConfigError
+    from hybridlane.experiments.train import final_run_dir, inverse_ttc_thresholds, refine_stages, train_and_refine
+
+    cfg = with_overrides(preset("default"), ["refine.comfort_episodes=3", "refine.inverse_ttc_episodes=5",
+                                             "refine.inverse_ttc_stages=3", "refine.inverse_ttc_threshold_first=0.2"])
+    stages = refine_stages(cfg)
+    assert [(name, n) for name, _, n in stages] == [
+        ("comfort", 3), ("inverse-ttc-1", 5), ("inverse-ttc-2", 5), ("inverse-ttc-3", 5)]
+    # 0.2 * (0.08 / 0.2) ** (1 / 2) = 0.2 * 0.632456 = 0.126491
+    assert [c.reward.inverse_ttc_threshold for _, c, _ in stages[1:]] == pytest.approx([0.2, 0.126491, 0.08], abs=1e-6)
+    assert stages[0][1].reward.inverse_ttc_threshold == cfg.reward.inverse_ttc_threshold
+    assert len({(c.reward.weights, c.reward.inverse_ttc_delta_2_margin) for _, c, _ in stages[1:]}) == 1
+    # without a first threshold every stage has refine.inverse_ttc_threshold
+    assert inverse_ttc_thresholds(with_overrides(cfg, ["refine.inverse_ttc_threshold_first=0"]).refine) == [0.08] * 3
+    with pytest.raises(ConfigError, match="inverse_ttc_stages"):
+        with_overrides(preset("default"), ["refine.inverse_ttc_threshold_first=0.2"])
+    small = with_overrides(tiny, ["refine.inverse_ttc_episodes=2", "refine.inverse_ttc_stages=2",
+                                  "refine.inverse_ttc_threshold_first=0.2"])
+    final = train_and_refine(small, 1, "mpdqn", 5, tmp_path / "run", episodes=4, progress=False)
+    assert final == final_run_dir(small, tmp_path / "run") == tmp_path / "run" / "refine-inverse-ttc-2"
+    first = load_config(tmp_path / "run" / "refine-inverse-ttc-1" / "config.toml")
+    second = load_config(final / "config.toml")
+    assert first.train.init_policy == str(tmp_path / "run")
+    assert second.train.init_policy == str(tmp_path / "run" / "refine-inverse-ttc-1")
+    assert (first.reward.inverse_ttc_threshold, second.reward.inverse_ttc_threshold) == (0.2, 0.08)
+    assert len(scalars(final)) == 2
+
+
 def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):
     """Each stage is a run of its own that starts from the policy the stage before kept; a finished
     chain is left as it is on resume; a longer stage resumes where it stopped."""
@@ -624,3 +660,13 @@ def test_a_fine_tune_keeps_its_starting_policy_unless_a_check_beats_it(tiny, tmp
     monkeypatch.setattr(train_module, "check_score", lambda checks, baseline=None, measures=None: (next(scores), 0.0))
     later = train(cfg, 1, "mpdqn", 6, tmp_path / "later", episodes=8, progress=False)
     assert read_msgpack(later / "policy.msgpack", POLICY_FORMAT)["episode"] == 8
+    # with an exam the start stays among its candidates though every later check outranks it (session 8's
+    # s2 seed 0 kept a worse policy because its start had dropped out)
+    scores = iter(range(1, 100))
+    monkeypatch.setattr(train_module, "check_score", lambda checks, baseline=None, measures=None: (next(scores), 0.0))
+    exam = train(with_overrides(cfg, ["train.exam_episodes=2", "train.exam_candidates=2"]), 1, "mpdqn", 6,
+                 tmp_path / "exam", episodes=8, progress=False)
+    doc = json_load(exam / "exam.json")
+    assert [c["episode"] for c in doc["candidates"]] == [8, 0]
+    assert doc["policy_episode"] == 0  # the exam scores the candidates in that order: the start's is higher
+    assert sorted(p.name for p in (exam / "candidates").iterdir()) == ["check-000000.msgpack", "check-000008.msgpack"]

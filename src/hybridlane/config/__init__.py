@@ -221,5 +221,8 @@ def _check_consistency(cfg: Config) -> None:
             f"observation.missing_gap must be at least delta_2 and the headway d = {headway:g} m, "
             "so that a missing neighbour triggers no penalty"
         )
+    refine = cfg.refine
+    if refine.inverse_ttc_threshold_first and refine.inverse_ttc_stages < 2:
+        raise ConfigError("refine.inverse_ttc_threshold_first needs refine.inverse_ttc_stages of 2 or more")
     if traffic.profile_min_period > traffic.profile_max_period:
         raise ConfigError("traffic.profile_min_period must not exceed traffic.profile_max_period")

@@ -175,6 +175,16 @@ class RefineConfig:
         0.08, "1/s", "ours: under MOBIL+IDM's 0.10 in every scenario", lo=0.0,
         doc="reward.inverse_ttc_threshold in the inverse-TTC stage: only a time to collision under 12.5 s costs",
     )
+    inverse_ttc_stages: int = param(
+        1, "stages", "ours (docs/agent.md, \"The threshold in steps\")", lo=1,
+        doc="how many inverse-TTC stages follow each other (refine-inverse-ttc-1, -2, ...; one: refine-inverse-ttc), "
+            "each inverse_ttc_episodes long, from inverse_ttc_threshold_first down to inverse_ttc_threshold",
+    )
+    inverse_ttc_threshold_first: float = param(
+        0.0, "1/s", "ours: pretrained:s3's chain stepped 0.2, 0.12, 0.08", lo=0.0,
+        doc="the first inverse-TTC stage's threshold; the later ones step down geometrically to "
+            "inverse_ttc_threshold; 0 = every stage at inverse_ttc_threshold",
+    )
     inverse_ttc_delta_1_margin: float = param(
         0.0, "m", "ours (docs/agent.md, \"The edges of Eq. 30\")", lo=0.0,
         doc="reward.inverse_ttc_delta_1_margin in the inverse-TTC stage",

@@ -242,10 +242,14 @@ def exam_seed(seed: int, j: int) -> int:
     return env_seed(seed, EXAM_STREAM + j)
 
 
-def rank_candidates(candidates: list[dict[str, Any]], keep: int) -> list[dict[str, Any]]:
+def rank_candidates(candidates: list[dict[str, Any]], keep: int, pinned: int | None = None) -> list[dict[str, Any]]:
     """The ``keep`` best of ``candidates`` (dicts with ``score`` and ``episode``), best first: the higher
-    check score, then the later check (as ``train.keep_best`` breaks ties)."""
-    return sorted(candidates, key=lambda c: (tuple(c["score"]), c["episode"]), reverse=True)[:keep]
+    check score, then the later check (as ``train.keep_best`` breaks ties). The candidate of episode
+    ``pinned`` (a fine-tune's start, its check at episode 0) stays, in the last place, when it ranks lower."""
+    ranked = sorted(candidates, key=lambda c: (tuple(c["score"]), c["episode"]), reverse=True)
+    kept = ranked[:keep]
+    start = [c for c in ranked[keep:] if c["episode"] == pinned][:1]
+    return kept[:keep - 1] + start if start and keep > 0 else kept
 
 
 def exam_winner(results: list[dict[str, Any]], tolerance: int = 0) -> int:
@@ -408,6 +412,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     exam_starts = ([exam_seed(seed, j) for j in range(1, tc.exam_episodes + 1)], [True] * tc.exam_episodes)
     baseline = check_baseline(scenario, cfg, *check_starts) if tc.check_success == "criteria" else None
     measures = MARGIN_MEASURES[tc.margin_measures]
+    # A fine-tune keeps its start unless a check beats it: the start's check (episode 0) stays in the exam's
+    # candidates even when later checks outrank it on the check's starts (docs/agent.md, session 8).
+    start_episode = 0 if tc.keep_best and tc.init_policy else None
     e = tc.num_envs
     env = LaneChangeVectorEnv(e, scenario, cfg)
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
@@ -448,7 +455,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             write_msgpack(best_path, POLICY_FORMAT, payload)
         if tc.exam_episodes:
             entry: dict[str, Any] = {"score": score, "episode": episode}
-            ranked = rank_candidates(candidates + [entry], tc.exam_candidates)
+            ranked = rank_candidates(candidates + [entry], tc.exam_candidates, pinned=start_episode)
             if any(c is entry for c in ranked):
                 entry["payload"] = payload if payload is not None else jax.device_get(
                     policy_payload(cfg, state, scenario, episode))
@@ -597,7 +604,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     the stage's reward weights (and, in the inverse-TTC stage, margins and R4 scale) and no stages of its
-    own; ``train.init_policy`` is set by ``train_and_refine``."""
+    own; ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
+    inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``inverse_ttc_thresholds``."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
@@ -618,8 +626,23 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
         weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
                                     lane_keeping=weights.lane_keeping * r.lane_keeping_scale)))
-    stages = [("comfort", comfort, r.comfort_episodes), ("inverse-ttc", hinge, r.inverse_ttc_episodes)]
+    stages = [("comfort", comfort, r.comfort_episodes)]
+    thresholds = inverse_ttc_thresholds(r)
+    for i, threshold in enumerate(thresholds, start=1):
+        name = "inverse-ttc" if len(thresholds) == 1 else f"inverse-ttc-{i}"
+        stages.append((name, dataclasses.replace(hinge, reward=dataclasses.replace(
+            hinge.reward, inverse_ttc_threshold=threshold)), r.inverse_ttc_episodes))
     return [stage for stage in stages if stage[2] > 0]
+
+
+def inverse_ttc_thresholds(refine) -> list[float]:
+    """The hinge threshold of each inverse-TTC stage (1/s): ``refine.inverse_ttc_threshold_first`` stepping
+    down geometrically to ``refine.inverse_ttc_threshold`` over ``refine.inverse_ttc_stages`` stages
+    (0.2, 0.126, 0.08 for three; pretrained:s3's chain took 0.2, 0.12, 0.08), else that threshold in each."""
+    n, last, first = refine.inverse_ttc_stages, refine.inverse_ttc_threshold, refine.inverse_ttc_threshold_first
+    if not first or n < 2:
+        return [last] * n
+    return [first * (last / first) ** (i / (n - 1)) for i in range(n)]
 
 
 def stage_dir(run_dir: str | Path, name: str) -> Path:
