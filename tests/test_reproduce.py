@@ -91,6 +91,19 @@ def test_rerun_reuses_finished_runs(tiny_run, capsys):
     assert [p.stat().st_mtime_ns for p in scalars] == before
 
 
+def test_rerun_with_another_config_refuses_the_finished_runs(tiny_run, capsys):
+    """A finished run is reused only with the config it was trained with: another reward weight into the same
+    --out is a one-line error naming the field, and nothing is retrained or overwritten."""
+    scalars = sorted((tiny_run / "runs").glob("*/scalars.csv"))
+    before = [p.stat().st_mtime_ns for p in scalars]
+    report = (tiny_run / "report.md").read_text()
+    assert main(["reproduce", "--out", str(tiny_run), "--scenarios", "1", "--episodes", "2", "--eval-episodes", "2",
+                 "--no-progress", "--set", "reward.weights.comfort=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "trained with another config at reward.weights.comfort (0.3, not 1.0)" in err
+    assert [p.stat().st_mtime_ns for p in scalars] == before and (tiny_run / "report.md").read_text() == report
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

@@ -685,19 +685,44 @@ def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
     held that exam after them (a resumed run may ask for another exam size: it holds the exam again)."""
     if episodes_done(run_dir) < episodes:
         return False
-    if not cfg.train.exam_episodes:
-        return True
+    if cfg.train.exam_episodes:
+        try:
+            exam = json.loads((Path(run_dir) / EXAM_NAME).read_text())
+            if not (exam["episodes"] >= episodes and exam["exam_episodes"] == cfg.train.exam_episodes
+                    and exam.get("exam_tolerance", 0) == cfg.train.exam_tolerance):
+                return False
+        except (OSError, ValueError, KeyError, TypeError):
+            return False
+    _check_reused(cfg, Path(run_dir))
+    return True
+
+
+def _check_reused(cfg: Config, run_dir: Path) -> None:
+    """A finished run is kept only when it was trained with ``cfg`` (as a resumed run must be): a
+    `reproduce --set reward.weights.comfort=1` into the `--out` of an earlier one must not evaluate
+    the earlier policies as if they were the new config's."""
+    path = run_dir / "config.toml"
     try:
-        exam = json.loads((Path(run_dir) / EXAM_NAME).read_text())
-        return (exam["episodes"] >= episodes and exam["exam_episodes"] == cfg.train.exam_episodes
-                and exam.get("exam_tolerance", 0) == cfg.train.exam_tolerance)
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
+        stored = load_config(path)
+    except (OSError, ConfigError) as err:
+        raise UsageError(f"{path}: a finished run's config cannot be read ({err})") from None
+    import dataclasses
+
+    cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, algo=stored.agent.algo))  # train sets it
+    diff = config_differences(stored, cfg)
+    if diff:
+        first = diff[0]
+        raise UsageError(f"{run_dir} holds a finished run trained with another config at {first} "
+                         f"({to_flat_dict(stored).get(first)!r}, not {to_flat_dict(cfg).get(first)!r}"
+                         f"{f', and {len(diff) - 1} more' if len(diff) > 1 else ''}): "
+                         "choose another --out or move that run away")
 
 
 def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int | None = None) -> bool:
     """Whether the run and every refine stage of it have trained all their episodes."""
     total = episode_budget(cfg, scenario) if episodes is None else int(episodes)
+    if curriculum_source(cfg, scenario):  # train_and_refine trains such a run with the curriculum's config
+        cfg = curriculum_config(cfg, cfg.train.init_policy)
     return run_finished(cfg, run_dir, total) and all(
         run_finished(stage_cfg, stage_dir(run_dir, name), n) for name, stage_cfg, n in refine_stages(cfg))
 
@@ -813,15 +838,22 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
         stored = load_config(tomllib.loads(doc["policy"]["config_toml"]))
     except (KeyError, ConfigError, ValueError) as err:
         raise UsageError(f"{path}: the stored configuration cannot be read ({err})") from None
-    old, new = to_flat_dict(stored), to_flat_dict(cfg)
-    diff = [k for k in sorted(set(old) | set(new))
-            if k not in RESUMABLE_FIELDS and not k.startswith(("refine.", "curriculum.")) and old.get(k) != new.get(k)
-            and not (k == "train.exam_episodes" and old.get(k) and new.get(k))]  # a new exam of the same candidates
+    diff = config_differences(stored, cfg)
     if diff:
         first = diff[0]
+        old, new = to_flat_dict(stored), to_flat_dict(cfg)
         raise UsageError(f"{path}: the checkpoint's config differs from the requested one at {first} "
                          f"({old.get(first)!r} vs {new.get(first)!r}"
                          f"{f', and {len(diff) - 1} more' if len(diff) > 1 else ''})")
+
+
+def config_differences(stored: Config, cfg: Config) -> list[str]:
+    """The fields (sorted) at which a run's stored config and the requested one differ in what the run
+    learned: all but ``RESUMABLE_FIELDS``, the refine and curriculum sections, and a change of exam size."""
+    old, new = to_flat_dict(stored), to_flat_dict(cfg)
+    return [k for k in sorted(set(old) | set(new))
+            if k not in RESUMABLE_FIELDS and not k.startswith(("refine.", "curriculum.")) and old.get(k) != new.get(k)
+            and not (k == "train.exam_episodes" and old.get(k) and new.get(k))]  # a new exam of the same candidates
 
 
 def _greedy_columns(greedy: dict | None) -> dict:
