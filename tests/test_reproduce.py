@@ -190,3 +190,26 @@ def test_refine_stages_are_trained_reused_and_evaluated(tmp_path, capsys, monkey
     assert (quick.refine.comfort_episodes, quick.refine.inverse_ttc_episodes) == (QUICK_REFINE_EPISODES, 0)
     assert cfg.train.exam_episodes > QUICK_EXAM_EPISODES == quick.train.exam_episodes
     assert _quick_config(cfg, Plan()) == cfg
+
+
+def test_sigterm_stops_the_training_workers_as_ctrl_c_does():
+    """SIGTERM reaches reproduce's process alone (Ctrl-C the whole group): it is passed on to the spawned
+    workers as SIGINT (they save a checkpoint and stop) and stops reproduce itself."""
+    import multiprocessing
+    import os
+    import signal
+    import time
+
+    from hybridlane.experiments.reproduce import _sigterm_as_ctrl_c
+
+    child = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(60,))
+    child.start()
+    try:
+        with pytest.raises(KeyboardInterrupt, match="SIGTERM"), _sigterm_as_ctrl_c():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the handler raises before this ends
+        child.join(20)
+        assert child.exitcode is not None and child.exitcode != 0  # ended by the SIGINT, not by its sleep
+    finally:
+        child.kill()
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # the handler is gone after the block

@@ -17,9 +17,12 @@ Stages (each reuses what a previous run left under ``--out``):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -227,6 +230,14 @@ def _episodes_cells(out: Path, plan: Plan, algo: str, preset_name: str, stage: s
                      for s in plan.scenarios)
 
 
+_STOPPING = None  # in a worker of _train_in_parallel: the event its parent sets when it stops
+
+
+def _worker_init(stopping) -> None:
+    global _STOPPING
+    _STOPPING = stopping
+
+
 def _train_job(job: tuple) -> None:
     """One training run in a worker process (``--jobs``); XLA on one thread, no progress bar."""
     from hybridlane.experiments.train import prepare_jax, train_and_refine
@@ -234,6 +245,8 @@ def _train_job(job: tuple) -> None:
     prepare_jax()
 
     cfg, scenario, algo, seed, run_dir, episodes, resume, source_run, source_episodes = job
+    if _STOPPING is not None and _STOPPING.is_set():  # queued before the stop: left for the rerun
+        return
     train_and_refine(cfg, scenario, algo, seed, Path(run_dir), episodes=episodes, resume=resume, progress=False,
                      source_run=source_run, source_episodes=source_episodes)
 
@@ -248,16 +261,47 @@ def _train_in_parallel(pending: list[tuple[str, tuple]], jobs: int, progress: bo
 
     _stage(f"train {len(pending)} runs, {min(jobs, len(pending))} at a time")
     bar = tqdm(total=len(pending), desc="training runs", unit="run", disable=not progress)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+    context = multiprocessing.get_context("spawn")
+    stopping = context.Event()
+    with _sigterm_as_ctrl_c(), ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_init,
+                                                   initargs=(stopping,)) as pool:
         running = {pool.submit(_train_job, job): what for what, job in pending}
-        while running:
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in done:
-                what = running.pop(future)
-                future.result()  # a failed run stops the reproduction with its own error
-                _stage(f"trained: {what}")
-                bar.update(1)
+        try:
+            while running:
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    what = running.pop(future)
+                    future.result()  # a failed run stops the reproduction with its own error
+                    _stage(f"trained: {what}")
+                    bar.update(1)
+        except BaseException:  # Ctrl-C, SIGTERM or a failed run: the runs not yet started wait for the rerun
+            stopping.set()
+            for future in running:
+                future.cancel()
+            raise
     bar.close()
+
+
+@contextlib.contextmanager
+def _sigterm_as_ctrl_c():
+    """SIGTERM (``kill``, a batch system's stop) does what Ctrl-C does: each worker gets SIGINT, saves a
+    checkpoint and stops, and this process stops with them. Ctrl-C reaches the whole process group, SIGTERM
+    only this process: without it the workers trained on after it ended, into the runs a rerun resumes."""
+    import multiprocessing
+
+    def forward(signum, frame):
+        for child in multiprocessing.active_children():
+            os.kill(child.pid, signal.SIGINT)
+        raise KeyboardInterrupt("stopped by SIGTERM: each run saved a checkpoint; the same command resumes")
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, forward)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def shipped_policies() -> dict[int, tuple[str, int]]:
