@@ -573,7 +573,7 @@ def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path
     assert len(scalars(final)) == 2
 
 
-def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):
+def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path, capsys):
     """Each stage is a run of its own that starts from the policy the stage before kept; a finished
     chain is left as it is on resume; a longer stage resumes where it stopped."""
     from hybridlane.experiments.train import final_run_dir, train_and_refine, training_done
@@ -604,7 +604,9 @@ def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path):
     (final / "scalars.csv").write_text("".join(lines[:4]))  # the header and 3 episodes
     (final / "notes.txt").write_text("a user's file")
     assert not training_done(longer, 1, out, 8)
+    capsys.readouterr()
     train_and_refine(longer, 1, "mpdqn", 5, out, episodes=8, resume=True, progress=False)
+    assert f"{final}: stopped before its first checkpoint, starting it over" in capsys.readouterr().err
     assert scalars(final) == whole  # the same 8 episodes again, from the comfort stage's policy
     assert (final / "notes.txt").read_text() == "a user's file"  # only what train writes goes
     discard_unstarted(final)  # a run with its checkpoint is left alone

@@ -791,10 +791,14 @@ def discard_unstarted(run_dir: str | Path) -> None:
     run_dir = Path(run_dir)
     if (run_dir / CHECKPOINT_NAME).exists():
         return
-    for name in ("scalars.csv", "run.json", "config.toml", BEST_POLICY_NAME, POLICY_NAME, EXAM_NAME):
-        (run_dir / name).unlink(missing_ok=True)
-    for name in (CANDIDATES_DIR, "tb"):
-        shutil.rmtree(run_dir / name, ignore_errors=True)
+    files = [run_dir / name for name in ("scalars.csv", "run.json", "config.toml", BEST_POLICY_NAME, POLICY_NAME, EXAM_NAME)]
+    dirs = [run_dir / name for name in (CANDIDATES_DIR, "tb")]
+    if any(path.exists() for path in files + dirs):
+        print(f"{run_dir}: stopped before its first checkpoint, starting it over", file=sys.stderr, flush=True)
+    for path in files:
+        path.unlink(missing_ok=True)
+    for path in dirs:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def _refuse_a_held_run(run_dir: Path) -> None:
