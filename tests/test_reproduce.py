@@ -1,6 +1,7 @@
 """``hybridlane reproduce`` on a tiny budget writes every artefact (the real pipeline, not a mock)."""
 
 import csv
+import json
 
 import pytest
 
@@ -180,6 +181,13 @@ def test_refine_stages_are_trained_reused_and_evaluated(tmp_path, capsys, monkey
     report = (out / "report.md").read_text()
     assert "then refine stage `comfort`" in report and "then refine stage `inverse-ttc`" in report
     assert specs == ["mobil-idm", str(run / "refine-inverse-ttc")]  # the last stage's policy is evaluated
+    # the report has a row per stage with what its exam kept
+    exam = json.loads((run / "refine-inverse-ttc" / "exam.json").read_text())
+    kept = next(c for c in exam["candidates"] if c["episode"] == exam["policy_episode"])
+    row = next(line for line in report.splitlines() if line.startswith("| s1 MP-DQN") and "| inverse-ttc |" in line)
+    assert f"| {kept['exam_successes']}/{exam['exam_episodes']} |" in row
+    assert f"{kept['exam_comfort']:.3f} ({exam['baseline']['comfort']:.3f})" in row
+    assert sum(line.startswith("| s1 MP-DQN") for line in report.splitlines()) == 2  # comfort, inverse-ttc
     capsys.readouterr()
     before = (run / "refine-inverse-ttc" / "scalars.csv").stat().st_mtime_ns
     assert main(argv) == 0

@@ -528,18 +528,18 @@ def test_refine_stages_of_a_config():
     assert e1.reward.inverse_ttc_delta_2_margin == 0.0 and edged.reward.inverse_ttc_delta_2_margin == 0.0
 
 
-def test_config_differences_count_what_a_run_learned_from():
+def test_learning_differences_count_what_a_run_learned_from():
     """What a finished run is reused, or a checkpoint resumed, with: not budgets, the start, the refine and
     curriculum sections (runs of their own) or the exam's size; every other field."""
-    from hybridlane.experiments.train import config_differences
+    from hybridlane.experiments.train import learning_differences
 
     base = preset("default")
     same = with_overrides(base, ["train.episodes=10", "train.init_policy=x", "refine.comfort_episodes=5",
                                  "curriculum.episodes=7", "train.exam_episodes=20"])
-    assert config_differences(base, same) == []
+    assert learning_differences(base, same) == []
     other = with_overrides(base, ["reward.weights.comfort=1", "agent.gamma=0.9"])
-    assert config_differences(base, other) == ["agent.gamma", "reward.weights.comfort"]
-    assert config_differences(base, with_overrides(base, ["train.exam_episodes=0"])) == ["train.exam_episodes"]
+    assert learning_differences(base, other) == ["agent.gamma", "reward.weights.comfort"]
+    assert learning_differences(base, with_overrides(base, ["train.exam_episodes=0"])) == ["train.exam_episodes"]
 
 
 def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path):

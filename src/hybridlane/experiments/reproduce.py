@@ -191,7 +191,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         wall_times=wall,
         quick=plan.quick, quick_note=quick_note, paper_preset_confirmation=_paper_preset_text(rows), criteria=criteria,
         command=" ".join(["hybridlane", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("hybridlane") else None,
-        notes=[] if plan.pretrained else [_episodes_note(out, plan)],
+        notes=[] if plan.pretrained else [_episodes_note(out, plan), *_stages_note(out, plan)],
     )
     (out / "reproduce.json").write_text(json.dumps({"wall_times": wall, "plan": _plan_dict(plan)}, indent=2))
     return {"rows": rows, "figures": figures, "animations": animations, "report": report}
@@ -216,6 +216,46 @@ def _episodes_note(out: Path, plan: Plan) -> str:
                 lines.append(f"  - then refine stage `{name}` (docs/agent.md): "
                              f"{_episodes_cells(out, plan, algo, preset_name, name)}")
     return "\n".join(lines)
+
+
+def _stages_note(out: Path, plan: Plan) -> list[str]:
+    """A table of what each run's refine stages kept, from their exam.json: the check's episode, its exam
+    successes and its C and max ITTC against MOBIL+IDM's on the exam's starts (none without stages or exams)."""
+    from hybridlane.experiments.report import display_name
+    from hybridlane.experiments.train import EXAM_NAME, refine_stages, stage_dir
+
+    rows = []
+    for preset_name in plan.presets:
+        stages = [name for name, _, _ in refine_stages(_quick_config(_config(preset_name, plan.overrides), plan))]
+        for algo in _algos(plan, preset_name):
+            for scenario in plan.scenarios:
+                for seed in plan.seeds_for(preset_name):
+                    for name in stages:
+                        try:
+                            exam = json.loads((stage_dir(_run_dir(out, scenario, algo, preset_name, seed), name)
+                                               / EXAM_NAME).read_text())
+                            kept = next(c for c in exam["candidates"] if c["episode"] == exam["policy_episode"])
+                            base = exam["baseline"] or {}
+                        except (OSError, ValueError, KeyError, StopIteration):
+                            continue
+                        rows.append(
+                            f"| s{scenario} {display_name(label(algo, preset_name))} seed {seed} | {name} | "
+                            + ("the start" if kept["episode"] == 0 else f"episode {kept['episode']}")
+                            + f" | {kept['exam_successes']}/{exam['exam_episodes']} | "
+                            f"{_fmt3(kept.get('exam_comfort'))} ({_fmt3(base.get('comfort'))}) | "
+                            f"{_fmt3(kept.get('exam_max_inverse_ttc'))} ({_fmt3(base.get('max_inverse_ttc'))}) |")
+    if not rows:
+        return []
+    return ["\n".join([
+        "What each refine stage kept (its exam winner, `exam.json`): the check's episode (the start = the "
+        "policy the stage began from), how many of the exam's perturbed starts pass criteria 1-5, and the mean "
+        "comfort C and maximum inverse TTC on them, MOBIL+IDM's on the same starts in brackets:", "",
+        "| run | stage | kept | exam successes | C (MOBIL+IDM) | max ITTC (MOBIL+IDM) |",
+        "|---|---|---|---|---|---|", *rows])]
+
+
+def _fmt3(value: Any) -> str:
+    return "-" if value is None else f"{float(value):.3f}"
 
 
 def _episodes_cells(out: Path, plan: Plan, algo: str, preset_name: str, stage: str | None = None) -> str:

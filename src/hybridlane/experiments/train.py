@@ -709,7 +709,7 @@ def _check_reused(cfg: Config, run_dir: Path) -> None:
     import dataclasses
 
     cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, algo=stored.agent.algo))  # train sets it
-    diff = config_differences(stored, cfg)
+    diff = learning_differences(stored, cfg)
     if diff:
         first = diff[0]
         raise UsageError(f"{run_dir} holds a finished run trained with another config at {first} "
@@ -842,7 +842,7 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
         stored = load_config(tomllib.loads(doc["policy"]["config_toml"]))
     except (KeyError, ConfigError, ValueError) as err:
         raise UsageError(f"{path}: the stored configuration cannot be read ({err})") from None
-    diff = config_differences(stored, cfg)
+    diff = learning_differences(stored, cfg)
     if diff:
         first = diff[0]
         old, new = to_flat_dict(stored), to_flat_dict(cfg)
@@ -851,7 +851,7 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
                          f"{f', and {len(diff) - 1} more' if len(diff) > 1 else ''})")
 
 
-def config_differences(stored: Config, cfg: Config) -> list[str]:
+def learning_differences(stored: Config, cfg: Config) -> list[str]:
     """The fields (sorted) at which a run's stored config and the requested one differ in what the run
     learned: all but ``RESUMABLE_FIELDS``, the refine and curriculum sections, and a change of exam size."""
     old, new = to_flat_dict(stored), to_flat_dict(cfg)
