@@ -205,8 +205,8 @@ class RefineConfig:
     comfort_stage_margin: str = param(
         "both", "", "ours (docs/agent.md, \"The comfort stage's margin\")", choices=("both", "comfort"),
         doc="train.margin_measures of the comfort stage: both (sessions 4-7) lets the start's lower inverse TTC "
-            "outrank a smoother policy; comfort ranks on C, the stage's aim (the inverse-TTC stage counts both), "
-            "but the start can then fall out of the exam's candidates (docs/agent.md, session 8)",
+            "outrank a smoother policy; comfort ranks on C, the stage's aim (the inverse-TTC stage counts both); "
+            "the start stays among the exam's candidates either way (docs/agent.md, session 9)",
     )
     exam_tolerance: int = param(
         0, "episodes", "ours (docs/agent.md, \"The exam's order\")", lo=0,
