@@ -201,23 +201,28 @@ def test_refine_stages_are_trained_reused_and_evaluated(tmp_path, capsys, monkey
 
 
 def test_sigterm_stops_the_training_workers_as_ctrl_c_does():
-    """SIGTERM reaches reproduce's process alone (Ctrl-C the whole group): it is passed on to the spawned
-    workers as SIGINT (they save a checkpoint and stop) and stops reproduce itself."""
+    """SIGTERM reaches reproduce's process alone (Ctrl-C the whole group): it is passed on to the pool's
+    workers as SIGINT (train saves a checkpoint and stops on it) and stops reproduce itself; the workers
+    take SIGINT even when started with it ignored (a script's background job)."""
     import multiprocessing
     import os
     import signal
     import time
+    from concurrent.futures import ProcessPoolExecutor
 
-    from hybridlane.experiments.reproduce import _sigterm_as_ctrl_c
+    from hybridlane.experiments.reproduce import _sigterm_as_ctrl_c, _worker_init
 
-    child = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(60,))
-    child.start()
+    context = multiprocessing.get_context("spawn")
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the workers, as from `script &`
     try:
-        with pytest.raises(KeyboardInterrupt, match="SIGTERM"), _sigterm_as_ctrl_c():
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(5)  # the handler raises before this ends
-        child.join(20)
-        assert child.exitcode is not None and child.exitcode != 0  # ended by the SIGINT, not by its sleep
+        with ProcessPoolExecutor(1, mp_context=context, initializer=_worker_init, initargs=(context.Event(),)) as pool:
+            assert pool.submit(int, "1").result(timeout=60) == 1  # the worker is up
+            sleeping = pool.submit(time.sleep, 60)
+            time.sleep(1)
+            with pytest.raises(KeyboardInterrupt, match="SIGTERM"), _sigterm_as_ctrl_c():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(5)  # the handler raises before this ends
+            assert isinstance(sleeping.exception(timeout=30), KeyboardInterrupt)  # the SIGINT ended the sleep
     finally:
-        child.kill()
+        signal.signal(signal.SIGINT, before)
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # the handler is gone after the block

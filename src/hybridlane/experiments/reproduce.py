@@ -276,6 +276,9 @@ _STOPPING = None  # in a worker of _train_in_parallel: the event its parent sets
 def _worker_init(stopping) -> None:
     global _STOPPING
     _STOPPING = stopping
+    # A process started in the background by a script inherits SIGINT ignored: Ctrl-C and the SIGTERM
+    # that _sigterm_as_ctrl_c passes on must reach the worker (train's loop saves a checkpoint on it).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _train_job(job: tuple) -> None:
