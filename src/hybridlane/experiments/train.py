@@ -413,7 +413,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     baseline = check_baseline(scenario, cfg, *check_starts) if tc.check_success == "criteria" else None
     measures = MARGIN_MEASURES[tc.margin_measures]
     # A fine-tune keeps its start unless a check beats it: the start's check (episode 0) stays in the exam's
-    # candidates even when later checks outrank it on the check's starts (docs/agent.md, session 8).
+    # candidates even when later checks outrank it on the check's starts (docs/agent.md, session 9).
     start_episode = 0 if tc.keep_best and tc.init_policy else None
     e = tc.num_envs
     env = LaneChangeVectorEnv(e, scenario, cfg)
@@ -682,7 +682,8 @@ def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
 
 def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
     """Whether one run (no refine stages) has trained ``episodes`` episodes and, with ``train.exam_episodes``,
-    held that exam after them (a resumed run may ask for another exam size: it holds the exam again)."""
+    held that exam after them (a resumed run may ask for another exam size: it holds the exam again).
+    A finished run trained with another config (``learning_differences``) is a ``UsageError``."""
     if episodes_done(run_dir) < episodes:
         return False
     if cfg.train.exam_episodes:
@@ -701,13 +702,13 @@ def _check_reused(cfg: Config, run_dir: Path) -> None:
     """A finished run is kept only when it was trained with ``cfg`` (as a resumed run must be): a
     `reproduce --set reward.weights.comfort=1` into the `--out` of an earlier one must not evaluate
     the earlier policies as if they were the new config's."""
+    import dataclasses
+
     path = run_dir / "config.toml"
     try:
         stored = load_config(path)
     except (OSError, ConfigError) as err:
         raise UsageError(f"{path}: a finished run's config cannot be read ({err})") from None
-    import dataclasses
-
     cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, algo=stored.agent.algo))  # train sets it
     diff = learning_differences(stored, cfg)
     if diff:
