@@ -341,6 +341,12 @@ def test_exam_winner_lets_the_margin_decide_within_the_tolerance():
     # lanes checks score (successes, mean return): no margin, the tolerance changes nothing
     lanes = [{"episode": e, "exam_score": [s, r], "check_score": [s, r]} for e, s, r in ((0, 9, 1.0), (8, 10, 0.5))]
     assert exam_winner(lanes, 5) == 1
+    # train.exam_floor: no candidate below the floor is tied (a chain's later stages; results/s9 s1 seed 0
+    # gave up 2 successes a stage: 198, 197, 196, 194)
+    chain = [row(0, 197, 197, 3.0), row(8, 196, 196, 1.0), row(16, 195, 195, 0.5)]
+    assert exam_winner(chain, 2) == 2
+    assert exam_winner(chain, 2, floor=196) == 1 and exam_winner(chain, 2, floor=197) == 0
+    assert exam_winner(chain, 2, floor=250) == 0  # a floor no candidate reaches leaves the best
 
 
 def test_exam_seeds_are_apart_from_training_and_check_seeds():
@@ -571,6 +577,35 @@ def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path
     assert second.train.init_policy == str(tmp_path / "run" / "refine-inverse-ttc-1")
     assert (first.reward.inverse_ttc_threshold, second.reward.inverse_ttc_threshold) == (0.2, 0.08)
     assert len(scalars(final)) == 2
+
+
+def test_exam_tolerance_over_chain_floors_the_later_stages_exams(tiny, tmp_path):
+    """refine.exam_tolerance_over = chain: the stages after the first hold their exams with train.exam_floor
+    = the first stage's start's exam successes minus the tolerance (the same exam starts in every stage)."""
+    from hybridlane.experiments.train import EXAM_NAME, final_run_dir, train_and_refine, training_done
+
+    from hybridlane.experiments.train import chain_exam_floor
+
+    cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=2", "train.exam_episodes=3",
+                                "train.exam_candidates=2", "refine.exam_tolerance=1", "refine.inverse_ttc_episodes=2",
+                                "refine.inverse_ttc_stages=3", "refine.exam_tolerance_over=chain"])
+    out = tmp_path / "run"
+    train_and_refine(cfg, 1, "mpdqn", 5, out, episodes=2, progress=False)
+    first = json_load(out / "refine-inverse-ttc-1" / EXAM_NAME)
+    start = next(c for c in first["candidates"] if c["episode"] == 0)
+    floor = chain_exam_floor(out / "refine-inverse-ttc-1", 1)
+    assert floor == max(0, start["exam_score"][0] - 1) and first["exam_floor"] == 0
+    for name in ("refine-inverse-ttc-2", "refine-inverse-ttc-3"):
+        assert json_load(out / name / EXAM_NAME)["exam_floor"] == floor
+        assert load_config(out / name / "config.toml").train.exam_floor == floor
+    assert training_done(cfg, 1, out, 2) and final_run_dir(cfg, out) == out / "refine-inverse-ttc-3"
+    # a tiny policy passes few exam starts: a first stage whose start passed 3 of 3 floors the others at 2
+    (out / "fake").mkdir()
+    (out / "fake" / EXAM_NAME).write_text(__import__("json").dumps(
+        {"candidates": [{"episode": 8, "exam_score": [1, 3, -0.5, 1.0]}, {"episode": 0, "exam_score": [3, 3, -2.0, 1.0]}]}))
+    assert chain_exam_floor(out / "fake", 1) == 2 and chain_exam_floor(out / "fake", 5) == 0
+    with pytest.raises(UsageError, match="no row for its start"):
+        chain_exam_floor(out / "refine-comfort-missing", 1)
 
 
 def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path, capsys):

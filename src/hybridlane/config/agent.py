@@ -124,6 +124,11 @@ class TrainConfig:
             "best count as tied, and among them the smaller criterion-6 margin wins (a refine stage's aim); 0 = "
             "the most successes win",
     )
+    exam_floor: int = param(
+        0, "episodes", "ours (docs/agent.md, session 9)", lo=0,
+        doc="with criteria checks, the exam's winner passes at least this many of its starts when any candidate "
+            "does (refine.exam_tolerance_over = chain sets it in a chain's later stages); 0 = no floor",
+    )
     margin_measures: str = param(
         "both", "", "ours (docs/agent.md, \"The comfort stage's margin\")", choices=("both", "comfort"),
         doc="with criteria checks, what criterion 6's margin in a check's score (and the exam's) counts: both = "
@@ -213,6 +218,12 @@ class RefineConfig:
         doc="the stages hold their exams with the larger of this and train.exam_tolerance (the training before "
             "them with train's alone): a stage's aim is criterion 6, so a candidate nearly as good on criteria "
             "1-5 with a smaller margin may win",
+    )
+    exam_tolerance_over: str = param(
+        "stage", "", "ours (docs/agent.md, session 9)", choices=("stage", "chain"),
+        doc="stage: each stage's exam ties candidates within the tolerance of its own best, so n stages may give up "
+            "n times the tolerance; chain: the stages after the first also keep no candidate below the first "
+            "stage's start's exam successes minus the tolerance (train.exam_floor)",
     )
 
 

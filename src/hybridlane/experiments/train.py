@@ -62,7 +62,7 @@ V2_INDEX = 2  # Table 3's V2 (lane 2, level with the ego at t = 0) in every scen
 # and a change of train.exam_episodes between two sizes above 0 (the same candidates, another exam);
 # train.exam_tolerance only changes the exam's choice, which a resumed run makes again.
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
-                    "train.init_policy", "train.exam_tolerance"}
+                    "train.init_policy", "train.exam_tolerance", "train.exam_floor"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
 ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
@@ -252,12 +252,13 @@ def rank_candidates(candidates: list[dict[str, Any]], keep: int, pinned: int | N
     return kept[:keep - 1] + start if start and keep > 0 else kept
 
 
-def exam_winner(results: list[dict[str, Any]], tolerance: int = 0) -> int:
+def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 0) -> int:
     """The index of the exam's winner among ``results`` (run_exam's rows): the higher exam score, then the
     higher check score, then the later check. With criteria checks (exam scores (successes, safe, minus
     criterion 6's margin, return)) and ``tolerance`` > 0 (``train.exam_tolerance``), the candidates within
     ``tolerance`` of the best (most successes, then most safe episodes) on both successes and safe
-    episodes count as tied, and among them the smaller margin wins first."""
+    episodes count as tied, and among them the smaller margin wins first. With ``floor`` > 0
+    (``train.exam_floor``) only candidates passing at least that many starts are tied, when any does."""
     def key(i: int) -> tuple:
         r = results[i]
         return tuple(r["exam_score"]), tuple(r["check_score"]), r["episode"]
@@ -266,8 +267,10 @@ def exam_winner(results: list[dict[str, Any]], tolerance: int = 0) -> int:
         return max(range(len(results)), key=key)
     # the best candidate's own counts, not the best of each count: those may be two candidates' and leave none tied
     best_successes, best_safe = max(tuple(r["exam_score"][:2]) for r in results)
+    floor = min(floor, best_successes)  # a floor no candidate reaches leaves the best
     tied = [i for i, r in enumerate(results)
-            if r["exam_score"][0] >= best_successes - tolerance and r["exam_score"][1] >= best_safe - tolerance]
+            if r["exam_score"][0] >= max(best_successes - tolerance, floor)
+            and r["exam_score"][1] >= best_safe - tolerance]
     return max(tied, key=lambda i: (results[i]["exam_score"][2], key(i)))
 
 
@@ -485,10 +488,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 exam_bar.update(1)
         if exam_bar is not None:
             exam_bar.close()
-        winner = exam_winner(results, tc.exam_tolerance)
+        winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor if tc.check_success == "criteria" else 0)
         write_msgpack(policy_path, POLICY_FORMAT, candidates[winner]["payload"])
         doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes,
-               "exam_tolerance": tc.exam_tolerance, "seeds": exam_starts[0],
+               "exam_tolerance": tc.exam_tolerance, "exam_floor": tc.exam_floor, "seeds": exam_starts[0],
                "baseline": exam_baseline, "policy_episode": results[winner]["episode"], "candidates": results}
         atomic_write_bytes(run_dir / EXAM_NAME, (json.dumps(doc, indent=2) + "\n").encode())
 
@@ -690,7 +693,8 @@ def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
         try:
             exam = json.loads((Path(run_dir) / EXAM_NAME).read_text())
             if not (exam["episodes"] >= episodes and exam["exam_episodes"] == cfg.train.exam_episodes
-                    and exam.get("exam_tolerance", 0) == cfg.train.exam_tolerance):
+                    and exam.get("exam_tolerance", 0) == cfg.train.exam_tolerance
+                    and exam.get("exam_floor", 0) == cfg.train.exam_floor):
                 return False
         except (OSError, ValueError, KeyError, TypeError):
             return False
@@ -725,7 +729,7 @@ def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int
     if curriculum_source(cfg, scenario):  # train_and_refine trains such a run with the curriculum's config
         cfg = curriculum_config(cfg, cfg.train.init_policy)
     return run_finished(cfg, run_dir, total) and all(
-        run_finished(stage_cfg, stage_dir(run_dir, name), n) for name, stage_cfg, n in refine_stages(cfg))
+        run_finished(stage_cfg, where, n) for where, stage_cfg, n in _stage_chain(cfg, Path(run_dir)))
 
 
 def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Path,
@@ -770,15 +774,43 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     if not (resume and run_finished(config, run_dir, total)):
         train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
     previous = run_dir
-    for name, stage_cfg, n in refine_stages(config):
-        where = stage_dir(run_dir, name)
-        stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(stage_cfg.train, init_policy=str(previous)))
+    for where, stage_cfg, n in _stage_chain(config, run_dir):
         if not run_finished(stage_cfg, where, n):
             discard_unstarted(where)  # a stage stopped before its first checkpoint starts over
             started = (where / CHECKPOINT_NAME).exists()
             train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
         previous = where
     return previous
+
+
+def _stage_chain(config: Config, run_dir: Path):
+    """(directory, config, episodes) of each refine stage of the run in ``run_dir``, its config starting
+    from the stage before's policy; with ``refine.exam_tolerance_over = chain`` the stages after the first
+    get their exam floor from the first stage's exam, read once the caller has moved past that stage."""
+    import dataclasses
+
+    previous, floor = Path(run_dir), 0
+    for k, (name, stage_cfg, n) in enumerate(refine_stages(config)):
+        where = stage_dir(run_dir, name)
+        stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(
+            stage_cfg.train, init_policy=str(previous), exam_floor=floor))
+        yield where, stage_cfg, n
+        if k == 0 and config.refine.exam_tolerance_over == "chain" and stage_cfg.train.exam_episodes:
+            floor = chain_exam_floor(where, stage_cfg.train.exam_tolerance)
+        previous = where
+
+
+def chain_exam_floor(first_stage: str | Path, tolerance: int) -> int:
+    """``refine.exam_tolerance_over = chain``: the exam floor of a chain's later stages, the exam successes
+    of the first stage's start (its check at episode 0, on the exam's starts, which are the same in every
+    stage of a run) minus ``tolerance``."""
+    path = Path(first_stage) / EXAM_NAME
+    try:
+        exam = json.loads(path.read_text())
+        start = next(c for c in exam["candidates"] if c["episode"] == 0)
+        return max(0, int(start["exam_score"][0]) - tolerance)
+    except (OSError, ValueError, KeyError, TypeError, StopIteration) as err:
+        raise UsageError(f"{path}: the first refine stage's exam has no row for its start ({err!r})") from None
 
 
 def discard_unstarted(run_dir: str | Path) -> None:
