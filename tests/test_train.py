@@ -552,7 +552,7 @@ def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path
     """refine.inverse_ttc_stages > 1: that many inverse-TTC stages, alike but for the threshold, which steps
     from refine.inverse_ttc_threshold_first down to refine.inverse_ttc_threshold; each starts from the last."""
     from hybridlane.config import ConfigError
-    from hybridlane.experiments.train import final_run_dir, inverse_ttc_thresholds, refine_stages, train_and_refine
+    from hybridlane.experiments.train import final_run_dir, hinge_thresholds, refine_stages, train_and_refine
 
     cfg = with_overrides(preset("default"), ["refine.comfort_episodes=3", "refine.inverse_ttc_episodes=5",
                                              "refine.inverse_ttc_stages=3", "refine.inverse_ttc_threshold_first=0.2"])
@@ -564,7 +564,7 @@ def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path
     assert stages[0][1].reward.inverse_ttc_threshold == cfg.reward.inverse_ttc_threshold
     assert len({(c.reward.weights, c.reward.inverse_ttc_delta_2_margin) for _, c, _ in stages[1:]}) == 1
     # without a first threshold every stage has refine.inverse_ttc_threshold
-    assert inverse_ttc_thresholds(with_overrides(cfg, ["refine.inverse_ttc_threshold_first=0"]).refine) == [0.08] * 3
+    assert hinge_thresholds(with_overrides(cfg, ["refine.inverse_ttc_threshold_first=0"]).refine) == [0.08] * 3
     with pytest.raises(ConfigError, match="inverse_ttc_stages"):
         with_overrides(preset("default"), ["refine.inverse_ttc_threshold_first=0.2"])
     small = with_overrides(tiny, ["refine.inverse_ttc_episodes=2", "refine.inverse_ttc_stages=2",

@@ -488,7 +488,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 exam_bar.update(1)
         if exam_bar is not None:
             exam_bar.close()
-        winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor if tc.check_success == "criteria" else 0)
+        winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor)  # lanes checks have no floor or tolerance
         write_msgpack(policy_path, POLICY_FORMAT, candidates[winner]["payload"])
         doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes,
                "exam_tolerance": tc.exam_tolerance, "exam_floor": tc.exam_floor, "seeds": exam_starts[0],
@@ -608,7 +608,7 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     the stage's reward weights (and, in the inverse-TTC stage, margins and R4 scale) and no stages of its
     own; ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
-    inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``inverse_ttc_thresholds``."""
+    inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
@@ -624,13 +624,12 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
             "comfort" if r.comfort_stage_margin == "comfort" else base.train.margin_measures)))
     weights = comfort.reward.weights
     hinge = dataclasses.replace(comfort, train=base.train, reward=dataclasses.replace(
-        comfort.reward, inverse_ttc_threshold=r.inverse_ttc_threshold,
-        inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
+        comfort.reward, inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
         inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
         weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
                                     lane_keeping=weights.lane_keeping * r.lane_keeping_scale)))
     stages = [("comfort", comfort, r.comfort_episodes)]
-    thresholds = inverse_ttc_thresholds(r)
+    thresholds = hinge_thresholds(r)  # each stage's reward.inverse_ttc_threshold
     for i, threshold in enumerate(thresholds, start=1):
         name = "inverse-ttc" if len(thresholds) == 1 else f"inverse-ttc-{i}"
         stages.append((name, dataclasses.replace(hinge, reward=dataclasses.replace(
@@ -638,7 +637,7 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     return [stage for stage in stages if stage[2] > 0]
 
 
-def inverse_ttc_thresholds(refine) -> list[float]:
+def hinge_thresholds(refine) -> list[float]:
     """The hinge threshold of each inverse-TTC stage (1/s): ``refine.inverse_ttc_threshold_first`` stepping
     down geometrically to ``refine.inverse_ttc_threshold`` over ``refine.inverse_ttc_stages`` stages
     (0.2, 0.126, 0.08 for three; pretrained:s3's chain took 0.2, 0.12, 0.08), else that threshold in each."""
