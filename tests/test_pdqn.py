@@ -110,8 +110,8 @@ def test_exploration_is_uniform_over_k_and_parameters():
 def test_actor_loss_gradient_only_into_actor(algo):
     agent = make(algo)
     state = agent.init(jax.random.key(6))
-    obs = np.random.default_rng(7).normal(size=(32, 24)).astype(np.float32)
-    g_actor, g_critic = jax.jit(jax.grad(agent.actor_loss, argnums=(0, 1)))(state.actor, state.critic, obs)
+    one = random_batch(np.random.default_rng(7), 32)
+    g_actor, g_critic = jax.jit(jax.grad(agent.actor_loss, argnums=(0, 1)))(state.actor, state.critic, one)
     assert all(float(jnp.abs(g).max()) == 0.0 for g in jax.tree.leaves(g_critic))
     assert any(float(jnp.abs(g).max()) > 0.0 for g in jax.tree.leaves(g_actor))
     # And in a whole update the critic moves by its own loss only: same critic with or without the actor step.
@@ -128,6 +128,49 @@ def test_actor_loss_gradient_only_into_actor(algo):
     new, _ = agent.update_many(jax.tree.map(jnp.copy, state), batch)
     for a, b in zip(jax.tree.leaves(new.critic), jax.tree.leaves(expected)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("algo", ["pdqn", "mpdqn"])
+def test_temporal_smoothness_adds_lambda_times_the_mean_step_change(algo):
+    """CAPS's temporal term: lambda_T times the mean of ||u(s) - u(s')||^2 over the non-terminal rows only."""
+    lam = 0.5
+    agent, plain = make(algo, smoothness_temporal=lam), make(algo)
+    state = agent.init(jax.random.key(20))
+    batch = random_batch(np.random.default_rng(21), 8)  # rows 1, 3, 5, 7 terminal
+    # By hand: u in [-1, 1] from the parameters in m/s^2 (the inverse of the squash into Table 1).
+    to_unit = lambda x: 2.0 * (np.asarray(x) - np.asarray(agent.low)) / np.asarray(agent.high - agent.low) - 1.0
+    u = to_unit(jax.jit(agent.parameters)(state.actor, batch["obs"]))
+    u_next = to_unit(jax.jit(agent.parameters)(state.actor, batch["next_obs"]))
+    change = ((u - u_next) ** 2).sum(axis=(1, 2))
+    expected = float(jax.jit(plain.actor_loss)(state.actor, state.critic, batch)) + lam * change[::2].mean()
+    got = float(jax.jit(agent.actor_loss)(state.actor, state.critic, batch))
+    np.testing.assert_allclose(got, expected, rtol=1e-5)
+    # s' = s costs nothing; the term's gradient still goes into the actor alone.
+    same = dict(batch, next_obs=batch["obs"])
+    np.testing.assert_allclose(float(jax.jit(agent.actor_loss)(state.actor, state.critic, same)),
+                               float(jax.jit(plain.actor_loss)(state.actor, state.critic, same)), rtol=1e-6)
+    g_critic = jax.jit(jax.grad(agent.actor_loss, argnums=1))(state.actor, state.critic, batch)
+    assert all(float(jnp.abs(g).max()) == 0.0 for g in jax.tree.leaves(g_critic))
+
+
+def test_temporal_smoothness_makes_the_actor_change_less_between_steps():
+    """Trained on the same batches, an actor with lambda_T > 0 ends with smaller ||u(s) - u(s')|| than without."""
+    def trained(lam: float):
+        agent = make("mpdqn", smoothness_temporal=lam)
+        state = agent.init(jax.random.key(30))
+        rng = np.random.default_rng(31)
+        batch = random_batch(rng, 64)
+        batch["next_obs"] = batch["obs"] + 0.5 * rng.normal(size=(64, 24)).astype(np.float32)
+        batch["terminated"] = np.zeros(64, np.float32)
+        stacked = jax.tree.map(lambda v: np.stack([v] * 50), batch)
+        for _ in range(4):
+            state, _ = agent.update_many(state, stacked)
+        x = np.asarray(jax.jit(agent.parameters)(state.actor, batch["obs"]))
+        x_next = np.asarray(jax.jit(agent.parameters)(state.actor, batch["next_obs"]))
+        return np.abs(x - x_next).mean()
+
+    smooth, free = trained(10.0), trained(0.0)
+    assert smooth < 0.5 * free, (smooth, free)
 
 
 @pytest.mark.parametrize("algo,coupled", [("pdqn", True), ("mpdqn", False)])

@@ -205,14 +205,24 @@ class PDQN:
         q_taken = self.q_taken(critic_params, batch["obs"], batch["params"], batch["k"])  # [B]
         return jnp.mean((q_taken - y) ** 2)
 
-    def actor_loss(self, actor_params, critic_params, obs: jax.Array) -> jax.Array:
+    def actor_loss(self, actor_params, critic_params, batch: dict) -> jax.Array:
         """Eq. 27: L(omega) = -sum_k Q(s, k, x_k(s; omega); theta), averaged over the batch.
 
-        theta is held fixed (stop_gradient): this loss moves only the actor.
+        theta is held fixed (stop_gradient): this loss moves only the actor. With
+        ``smoothness_temporal`` = lambda_T > 0, CAPS's temporal term (Mysore et al. 2021) is added:
+        lambda_T ||u(s) - u(s')||^2 over the non-terminal transitions, u the actor's [-1, 1] output.
         """
-        x = self.parameters(actor_params, obs)
+        obs = batch["obs"]
+        u = self.actor_net.apply(actor_params, obs / self.obs_scale)  # [B, 3, 2] in [-1, 1]
+        x = self.low + 0.5 * (u + 1.0) * (self.high - self.low)  # = self.parameters(actor_params, obs)
         q = self.q_values(jax.lax.stop_gradient(critic_params), obs, x)
-        return -jnp.mean(jnp.sum(q, axis=-1))
+        loss = -jnp.mean(jnp.sum(q, axis=-1))
+        if self.cfg.smoothness_temporal > 0:  # a Python branch: lambda_T = 0 compiles Eq. 27 alone
+            u_next = self.actor_net.apply(actor_params, batch["next_obs"] / self.obs_scale)
+            step_change = jnp.sum((u - u_next) ** 2, axis=(-2, -1))  # [B]
+            live = 1.0 - batch["terminated"]  # s' of a terminal transition is never acted in
+            loss = loss + self.cfg.smoothness_temporal * jnp.sum(live * step_change) / jnp.maximum(jnp.sum(live), 1.0)
+        return loss
 
     # -- one update (Algorithm 1, lines 10-14), then K of them in one call ----
     def update(self, state: TrainState, batch: dict) -> tuple[TrainState, dict]:
@@ -220,7 +230,7 @@ class PDQN:
         step, critic_opt = self.critic_tx.update(g_critic, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, step)
         # The actor climbs the updated critic (as Bester et al. 2019 do).
-        actor_loss, g_actor = jax.value_and_grad(self.actor_loss)(state.actor, critic, batch["obs"])
+        actor_loss, g_actor = jax.value_and_grad(self.actor_loss)(state.actor, critic, batch)
         step, actor_opt = self.actor_tx.update(g_actor, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, step)
         critic_target = optax.incremental_update(critic, state.critic_target, self.cfg.critic_target_rate)

@@ -69,6 +69,12 @@ class AgentConfig:
         0.0, "", "ours (the paper explores by epsilon only)", lo=0.0,
         doc="std of Gaussian noise on greedy actions' parameters, as a fraction of each range; 0 = none",
     )
+    smoothness_temporal: float = param(
+        0.0, "", "ours: CAPS's temporal term (Mysore et al. 2021); the paper has none", lo=0.0,
+        doc="lambda_T: the actor loss (Eq. 27) plus lambda_T x mean over non-terminal transitions of "
+            "||x(s) - x(s')||^2, each parameter scaled to [-1, 1] of its range: a policy whose accelerations "
+            "change less from one decision to the next (less jitter in Eq. 29's C); 0 = Eq. 27 alone",
+    )
     scale_inputs: bool = param(
         True, "", "ours",
         doc="divide the 24 inputs by observation.normalisation_scale inside the networks (gaps reach 700 m, "
