@@ -532,6 +532,12 @@ def test_refine_stages_of_a_config():
     assert (e2.reward.inverse_ttc_delta_1_margin, e2.reward.inverse_ttc_delta_2_margin) == (0.3, 3.0)
     assert e2.reward.weights.lane_keeping == 1.0 and e1.reward.weights.lane_keeping == 4.0
     assert e1.reward.inverse_ttc_delta_2_margin == 0.0 and edged.reward.inverse_ttc_delta_2_margin == 0.0
+    # CAPS's temporal term in every stage, the training before them without it; 0 keeps the run's own
+    smooth = with_overrides(cfg, ["refine.smoothness_temporal=0.1"])
+    assert [c.agent.smoothness_temporal for _, c, _ in refine_stages(smooth)] == [0.1, 0.1]
+    assert smooth.agent.smoothness_temporal == 0.0 and c1.agent.smoothness_temporal == 0.0
+    own = with_overrides(cfg, ["agent.smoothness_temporal=0.2"])
+    assert [c.agent.smoothness_temporal for _, c, _ in refine_stages(own)] == [0.2, 0.2]
 
 
 def test_learning_differences_count_what_a_run_learned_from():

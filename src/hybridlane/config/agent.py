@@ -213,6 +213,11 @@ class RefineConfig:
         0.05, "", "Sec. 3, epsilon-greedy 0.05", lo=0.0, hi=1.0,
         doc="constant epsilon of the stages (the policy already drives; no schedule)",
     )
+    smoothness_temporal: float = param(
+        0.0, "", "ours: CAPS's temporal term (docs/agent.md, session 10)", lo=0.0,
+        doc="agent.smoothness_temporal (lambda_T) in every stage, where C is the aim and the policy already "
+            "drives; 0 = the run's own agent.smoothness_temporal",
+    )
     comfort_stage_margin: str = param(
         "both", "", "ours (docs/agent.md, \"The comfort stage's margin\")", choices=("both", "comfort"),
         doc="train.margin_measures of the comfort stage: both (sessions 4-7) lets the start's lower inverse TTC "
