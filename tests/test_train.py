@@ -532,6 +532,12 @@ def test_refine_stages_of_a_config():
     assert (e2.reward.inverse_ttc_delta_1_margin, e2.reward.inverse_ttc_delta_2_margin) == (0.3, 3.0)
     assert e2.reward.weights.lane_keeping == 1.0 and e1.reward.weights.lane_keeping == 4.0
     assert e1.reward.inverse_ttc_delta_2_margin == 0.0 and edged.reward.inverse_ttc_delta_2_margin == 0.0
+    # the stages' exam size: refine.exam_episodes when set, the training before them keeps train's
+    larger = with_overrides(cfg, ["train.exam_episodes=200", "refine.exam_episodes=400"])
+    assert [c.train.exam_episodes for _, c, _ in refine_stages(larger)] == [400, 400]
+    assert larger.train.exam_episodes == 200
+    assert [c.train.exam_episodes for _, c, _ in refine_stages(with_overrides(cfg, ["train.exam_episodes=200"]))] \
+        == [200, 200]
     # CAPS's temporal term in every stage, the training before them without it; 0 keeps the run's own
     smooth = with_overrides(cfg, ["refine.smoothness_temporal=0.1"])
     assert [c.agent.smoothness_temporal for _, c, _ in refine_stages(smooth)] == [0.1, 0.1]

@@ -230,6 +230,11 @@ class RefineConfig:
             "them with train's alone): a stage's aim is criterion 6, so a candidate nearly as good on criteria "
             "1-5 with a smaller margin may win",
     )
+    exam_episodes: int = param(
+        0, "episodes", "ours (docs/agent.md, session 10)", lo=0,
+        doc="train.exam_episodes of the stages (the training before them keeps train's): a stage's exam decides "
+            "between candidates that differ in a rare miss, which 200 starts may not show; 0 = train.exam_episodes",
+    )
     exam_tolerance_over: str = param(
         "stage", "", "ours (docs/agent.md, session 9)", choices=("stage", "chain"),
         doc="stage: each stage's exam ties candidates within the tolerance of its own best, so n stages may give up "

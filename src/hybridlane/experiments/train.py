@@ -606,10 +606,10 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     """The refine stages of a run's config, in order: (name, the stage's config, episodes).
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
-    ``refine.smoothness_temporal`` when set, the stage's reward weights (and, in the inverse-TTC stage,
-    margins and R4 scale) and no stages of its own; ``train.init_policy`` is set by ``train_and_refine``.
-    With ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that many stages (``inverse-ttc-1``,
-    ...), their thresholds ``hinge_thresholds``."""
+    ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
+    in the inverse-TTC stage, margins and R4 scale) and no stages of its own; ``train.init_policy`` is set
+    by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that many
+    stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
@@ -617,7 +617,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     r = cfg.refine
     tolerance = max(cfg.train.exam_tolerance, r.exam_tolerance)
     base = dataclasses.replace(
-        cfg, refine=RefineConfig(), train=dataclasses.replace(cfg.train, exam_tolerance=tolerance),
+        cfg, refine=RefineConfig(), train=dataclasses.replace(
+            cfg.train, exam_tolerance=tolerance, exam_episodes=r.exam_episodes or cfg.train.exam_episodes),
         agent=dataclasses.replace(cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0,
                                   smoothness_temporal=r.smoothness_temporal or cfg.agent.smoothness_temporal))
     comfort = dataclasses.replace(base, reward=dataclasses.replace(
