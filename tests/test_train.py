@@ -435,6 +435,36 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
               progress=False)
 
 
+def test_a_run_is_kept_only_while_its_start_is_the_policy_it_started_from(tiny, tmp_path):
+    """A fine-tune records its start's digest; when the start's directory holds another policy since (a new
+    exam there), reusing or resuming the fine-tune is a UsageError, and the run is left as it was."""
+    import json
+    import shutil
+
+    from hybridlane.experiments.train import run_finished
+
+    first = train(tiny, 1, "mpdqn", 5, tmp_path / "first", episodes=4, progress=False)
+    other = train(tiny, 1, "mpdqn", 7, tmp_path / "other", episodes=4, progress=False)
+    cfg = with_overrides(tiny, [f"train.init_policy={first}"])
+    tuned = train(cfg, 1, "mpdqn", 6, tmp_path / "tuned", episodes=4, progress=False)
+    assert json.loads((tuned / "run.json").read_text())["init_policy_digest"] == load_policy(first).digest()
+    assert load_policy(first).digest() != load_policy(other).digest()
+    assert run_finished(cfg, tuned, 4)
+    before = (tuned / "policy.msgpack").read_bytes()
+    shutil.copy(other / "policy.msgpack", first / "policy.msgpack")  # the start's run now holds another policy
+    with pytest.raises(UsageError, match="started from another policy than"):
+        run_finished(cfg, tuned, 4)
+    with pytest.raises(UsageError, match="started from another policy than"):
+        train(cfg, 1, "mpdqn", 6, tuned, episodes=8, resume=True, progress=False)
+    assert (tuned / "policy.msgpack").read_bytes() == before
+    # A run from scratch, or one trained before the digest was recorded, is not checked.
+    assert run_finished(tiny, other, 4)
+    info = json.loads((tuned / "run.json").read_text())
+    del info["init_policy_digest"]
+    (tuned / "run.json").write_text(json.dumps(info))
+    assert run_finished(cfg, tuned, 4)
+
+
 def test_comparison_margin_and_the_criteria_score():
     from hybridlane.experiments.train import MARGIN_MEASURES, check_score, comparison_margin
 

@@ -58,6 +58,19 @@ class Policy:
         self.agent = agent if agent is not None else build_agent(config)  # reuse one to skip recompiling
         self.actor_params, self.critic_params = actor_params, critic_params
 
+    def digest(self) -> str:
+        """SHA-256 of the networks' weights (actor, then critic): which policy this is, whatever file holds it."""
+        import hashlib
+
+        import jax
+
+        h = hashlib.sha256()
+        for leaf in jax.tree.leaves((self.actor_params, self.critic_params)):
+            a = np.ascontiguousarray(np.asarray(leaf))
+            h.update(f"{a.dtype}{a.shape}".encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
     def reset(self) -> None:
         """Nothing to reset: the policy is a function of the current observation."""
 

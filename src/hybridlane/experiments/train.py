@@ -376,8 +376,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     agent = build_agent(cfg)
     tc = cfg.train
     state = agent.init(jax.random.key(seed))
+    start_digest = None  # train.init_policy: which policy the run started from (run.json; run_finished checks it)
     if tc.init_policy and not resume:
-        state = _initial_networks(state, cfg, tc.init_policy)
+        state, start_digest = _initial_networks(state, cfg, tc.init_policy)
     buffer = ReplayBuffer(cfg.agent.replay_size)
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0}
     if resume:
@@ -385,6 +386,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             raise UsageError(f"{run_dir}: nothing to resume (no {CHECKPOINT_NAME})")
         doc = read_msgpack(ckpt_path, CHECKPOINT_FORMAT)
         _check_resume(doc, cfg, scenario, algo, seed, ckpt_path)
+        start_digest = doc.get("run", {}).get("init_policy_digest")
+        _check_start(cfg, start_digest, run_dir)
         state = jax.tree.map(jax.numpy.asarray, restore_tree(state, doc["train_state"], "the training state", ckpt_path))
         try:
             buffer.load_state_dict(doc["replay"])
@@ -407,6 +410,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     atomic_write_bytes(run_dir / "config.toml", to_toml(cfg).encode())
     run_info = {"scenario": scenario, "algo": algo, "seed": seed, "episodes": total_episodes,
                 "package_version": __version__}
+    if start_digest:
+        run_info["init_policy_digest"] = start_digest
     atomic_write_bytes(run_dir / "run.json", (json.dumps(run_info, indent=2) + "\n").encode())
     writer = _ScalarWriter(scalars_path, rows, run_dir)
 
@@ -701,6 +706,11 @@ def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
         except (OSError, ValueError, KeyError, TypeError):
             return False
     _check_reused(cfg, Path(run_dir))
+    try:
+        digest = json.loads((Path(run_dir) / "run.json").read_text()).get("init_policy_digest")
+    except (OSError, ValueError, AttributeError):
+        digest = None
+    _check_start(cfg, digest, Path(run_dir))
     return True
 
 
@@ -863,7 +873,21 @@ def _initial_networks(state, cfg: Config, spec: str):
     def own(tree):  # the update donates its state: online and target networks must not share buffers
         return jax.tree.map(lambda a: jax.numpy.array(a, copy=True), tree)
 
-    return state._replace(actor=own(actor), critic=own(critic), actor_target=own(actor), critic_target=own(critic))
+    state = state._replace(actor=own(actor), critic=own(critic), actor_target=own(actor), critic_target=own(critic))
+    return state, policy.digest()
+
+
+def _check_start(cfg: Config, digest: str | None, run_dir: Path) -> None:
+    """A run that started from ``train.init_policy`` is kept (reused or resumed) only while that policy is the
+    one it started from: a refine stage's start is the stage before's exam winner, which a new exam (another
+    ``refine.exam_episodes``) may change. Runs without a recorded digest (before session 10) pass."""
+    from hybridlane.agents.policy import load_policy
+
+    if not (cfg.train.init_policy and digest):
+        return
+    if load_policy(cfg.train.init_policy).digest() != digest:
+        raise UsageError(f"{run_dir} started from another policy than {cfg.train.init_policy} holds now (a new exam "
+                         "there kept another one): choose another --out or move that run away")
 
 
 def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, path: Path) -> None:
