@@ -562,6 +562,9 @@ def test_refine_stages_of_a_config():
     assert (e2.reward.inverse_ttc_delta_1_margin, e2.reward.inverse_ttc_delta_2_margin) == (0.3, 3.0)
     assert e2.reward.weights.lane_keeping == 1.0 and e1.reward.weights.lane_keeping == 4.0
     assert e1.reward.inverse_ttc_delta_2_margin == 0.0 and edged.reward.inverse_ttc_delta_2_margin == 0.0
+    held = with_overrides(cfg, ["refine.car_following_scale=4", "reward.weights.car_following=0.5"])
+    (_, h1, _), (_, h2, _) = refine_stages(held)
+    assert (h1.reward.weights.car_following, h2.reward.weights.car_following) == (0.5, 2.0)
     # the stages' exam size: refine.exam_episodes when set, the training before them keeps train's
     larger = with_overrides(cfg, ["train.exam_episodes=200", "refine.exam_episodes=400"])
     assert [c.train.exam_episodes for _, c, _ in refine_stages(larger)] == [400, 400]

@@ -209,6 +209,11 @@ class RefineConfig:
         doc="reward.weights.lane_keeping (R4) times this in the inverse-TTC stage: R4 charges every second "
             "before the crossing, so at the paper's weight waiting until a car is delta_2 away does not pay",
     )
+    car_following_scale: float = param(
+        1.0, "", "ours (docs/agent.md, session 10)", lo=0.0,
+        doc="reward.weights.car_following (R3, Eq. 14) times this in the inverse-TTC stage: the hinge pays for "
+            "hanging back, which loses the settled time gap of scenarios 2 and 4; a heavier R3 holds it",
+    )
     epsilon: float = param(
         0.05, "", "Sec. 3, epsilon-greedy 0.05", lo=0.0, hi=1.0,
         doc="constant epsilon of the stages (the policy already drives; no schedule)",

@@ -612,7 +612,7 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
-    in the inverse-TTC stage, margins and R4 scale) and no stages of its own; ``train.init_policy`` is set
+    in the inverse-TTC stage, margins and R3 and R4 scales) and no stages of its own; ``train.init_policy`` is set
     by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that many
     stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
     import dataclasses
@@ -635,7 +635,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         comfort.reward, inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
         inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
         weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
-                                    lane_keeping=weights.lane_keeping * r.lane_keeping_scale)))
+                                    lane_keeping=weights.lane_keeping * r.lane_keeping_scale,
+                                    car_following=weights.car_following * r.car_following_scale)))
     stages = [("comfort", comfort, r.comfort_episodes)]
     thresholds = hinge_thresholds(r)  # each stage's reward.inverse_ttc_threshold
     for i, threshold in enumerate(thresholds, start=1):
