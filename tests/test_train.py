@@ -484,8 +484,19 @@ def test_comparison_margin_and_the_criteria_score():
     more = [dict(checks[0]), dict(checks[0])]
     assert check_score(more, baseline) > check_score(smoother, baseline)  # successes come first
     # train.margin_measures = "comfort": C's ratio alone, 0.3 / 0.6
-    assert comparison_margin(checks, baseline, MARGIN_MEASURES["comfort"]) == pytest.approx(0.5)
-    assert check_score(checks, baseline, MARGIN_MEASURES["comfort"])[2] == pytest.approx(-0.5)
+    assert comparison_margin(checks, baseline, "comfort") == pytest.approx(0.5)
+    assert check_score(checks, baseline, "comfort")[2] == pytest.approx(-0.5)
+    # "comfort_first": below MOBIL+IDM's C, the inverse TTC's ratio r as r / (1 + r): 2 / 3 here
+    assert comparison_margin(checks, baseline, "comfort_first") == pytest.approx(2.0 / 3.0)
+    rough = [dict(c, comfort=1.2) for c in checks]  # C ratio 1.2 / 0.6: C's ratio, whatever the inverse TTC
+    assert comparison_margin(rough, baseline, "comfort_first") == pytest.approx(2.0)
+    level = [dict(c, comfort=0.6, max_inverse_ttc=0.0) for c in checks]  # C ratio 1 exactly: still C's
+    assert comparison_margin(level, baseline, "comfort_first") == pytest.approx(1.0)
+    # every policy below MOBIL+IDM's C outranks every one above it, and among them the lower inverse TTC wins
+    spiky = [dict(c, max_inverse_ttc=5.0) for c in checks]
+    assert check_score(spiky, baseline, "comfort_first") > check_score(rough, baseline, "comfort_first")
+    assert check_score(checks, baseline, "comfort_first") > check_score(spiky, baseline, "comfort_first")
+    assert set(MARGIN_MEASURES) == {"both", "comfort", "comfort_first"}
 
 
 def test_check_baseline_is_mobil_idm_at_its_own_decision_step():
@@ -551,6 +562,8 @@ def test_refine_stages_of_a_config():
     on_c = with_overrides(cfg, ["refine.comfort_stage_margin=comfort"])
     assert [c.train.margin_measures for _, c, _ in refine_stages(on_c)] == ["comfort", "both"]
     assert on_c.train.margin_measures == "both"
+    first = with_overrides(cfg, ["refine.comfort_stage_margin=comfort_first"])
+    assert [c.train.margin_measures for _, c, _ in refine_stages(first)] == ["comfort_first", "both"]
     assert c2.reward.inverse_ttc_delta_1_margin == c2.reward.inverse_ttc_delta_2_margin == 0.0
     assert c1.reward.weights.lane_keeping == c2.reward.weights.lane_keeping == cfg.reward.weights.lane_keeping
     only = with_overrides(preset("default"), ["refine.inverse_ttc_episodes=5"])

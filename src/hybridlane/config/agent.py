@@ -136,9 +136,12 @@ class TrainConfig:
             "does (refine.exam_tolerance_over = chain sets it in a chain's later stages); 0 = no floor",
     )
     margin_measures: str = param(
-        "both", "", "ours (docs/agent.md, \"The comfort stage's margin\")", choices=("both", "comfort"),
+        "both", "", "ours (docs/agent.md, \"The comfort stage's margin\", session 10)",
+        choices=("both", "comfort", "comfort_first"),
         doc="with criteria checks, what criterion 6's margin in a check's score (and the exam's) counts: both = "
-            "the larger of C and the maximum inverse TTC as multiples of MOBIL+IDM's; comfort = C's alone",
+            "the larger of C and the maximum inverse TTC as multiples of MOBIL+IDM's; comfort = C's alone; "
+            "comfort_first = C's while at or above MOBIL+IDM's, and below it (every such policy first) the "
+            "inverse TTC's ratio r as r / (1 + r)",
     )
     init_policy: str = param(
         "", "", "ours",
@@ -224,10 +227,12 @@ class RefineConfig:
             "drives; 0 = the run's own agent.smoothness_temporal",
     )
     comfort_stage_margin: str = param(
-        "both", "", "ours (docs/agent.md, \"The comfort stage's margin\")", choices=("both", "comfort"),
+        "both", "", "ours (docs/agent.md, \"The comfort stage's margin\", session 10)",
+        choices=("both", "comfort", "comfort_first"),
         doc="train.margin_measures of the comfort stage: both (sessions 4-7) lets the start's lower inverse TTC "
-            "outrank a smoother policy; comfort ranks on C, the stage's aim (the inverse-TTC stage counts both); "
-            "the start stays among the exam's candidates either way (docs/agent.md, session 9)",
+            "outrank a smoother policy; comfort ranks on C, the stage's aim, however high the inverse TTC of "
+            "the smoothest; comfort_first ranks the policies below MOBIL+IDM's C first, by inverse TTC (the "
+            "inverse-TTC stage counts both); the start stays among the exam's candidates either way",
     )
     exam_tolerance: int = param(
         0, "episodes", "ours (docs/agent.md, \"The exam's order\")", lo=0,

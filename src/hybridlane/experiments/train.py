@@ -168,17 +168,22 @@ def check_baseline(scenario: int, cfg: Config, seeds: list[int], perturb: list[b
             "max_inverse_ttc": float(np.mean([max_inverse_ttc(t, base_cfg) for t in tables]))}
 
 
-# train.margin_measures: the measures criterion 6's margin counts in a check's score
-MARGIN_MEASURES = {"both": ("comfort", "max_inverse_ttc"), "comfort": ("comfort",)}
+# train.margin_measures: criterion 6's margin in a check's score, from C's and the maximum inverse TTC's
+# ratios to MOBIL+IDM's (below 1: below MOBIL+IDM). comfort_first ranks every policy below MOBIL+IDM's C
+# ahead of every one above it (its margin stays under 1 there) and orders those by the inverse TTC.
+MARGIN_MEASURES = {
+    "both": lambda r: max(r["comfort"], r["max_inverse_ttc"]),
+    "comfort": lambda r: r["comfort"],
+    "comfort_first": lambda r: r["comfort"] if r["comfort"] >= 1 else r["max_inverse_ttc"] / (1 + r["max_inverse_ttc"]),
+}
 
 
-def comparison_margin(checks: list[dict[str, Any]], baseline: dict[str, float],
-                      measures: tuple[str, ...] = MARGIN_MEASURES["both"]) -> float:
-    """Criterion 6's margin: the larger of the check's mean C and mean maximum inverse TTC (of
-    ``measures``), each as a multiple of MOBIL+IDM's on the same starts; below 1 when the policy is below
-    MOBIL+IDM on both."""
+def comparison_margin(checks: list[dict[str, Any]], baseline: dict[str, float], measures: str = "both") -> float:
+    """Criterion 6's margin (``train.margin_measures``, ``MARGIN_MEASURES``): by default the larger of the
+    checks' mean C and mean maximum inverse TTC, each as a multiple of MOBIL+IDM's on the same starts;
+    below 1 when the policy is below MOBIL+IDM on both."""
     means = check_means(checks, baseline)
-    return max(means[name] / baseline[name] for name in measures)
+    return float(MARGIN_MEASURES[measures]({name: means[name] / baseline[name] for name in baseline}))
 
 
 def check_means(checks: list[dict[str, Any]], baseline: dict[str, float]) -> dict[str, float]:
@@ -299,7 +304,7 @@ def run_checks(controller, scenario: int, cfg: Config, starts: tuple[list[int], 
 
 
 def check_score(checks: list[dict[str, Any]], baseline: dict[str, float] | None = None,
-                measures: tuple[str, ...] = MARGIN_MEASURES["both"]) -> tuple:
+                measures: str = "both") -> tuple:
     """A check's score for ``train.keep_best``, larger is better: (successful episodes, mean return); with
     criteria checks' ``baseline`` (``check_baseline``), (successes, safe episodes, minus criterion 6's
     margin, mean return): of two checks with as many successes the safer one wins, then the one nearer
@@ -419,7 +424,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     [False] + [True] * (tc.check_episodes - 1))
     exam_starts = ([exam_seed(seed, j) for j in range(1, tc.exam_episodes + 1)], [True] * tc.exam_episodes)
     baseline = check_baseline(scenario, cfg, *check_starts) if tc.check_success == "criteria" else None
-    measures = MARGIN_MEASURES[tc.margin_measures]
+    measures = tc.margin_measures
     # A fine-tune keeps its start unless a check beats it: the start's check (episode 0) stays in the exam's
     # candidates even when later checks outrank it on the check's starts (docs/agent.md, session 9).
     start_episode = 0 if tc.keep_best and tc.init_policy else None
@@ -629,7 +634,7 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     comfort = dataclasses.replace(base, reward=dataclasses.replace(
         base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)),
         train=dataclasses.replace(base.train, margin_measures=(
-            "comfort" if r.comfort_stage_margin == "comfort" else base.train.margin_measures)))
+            base.train.margin_measures if r.comfort_stage_margin == "both" else r.comfort_stage_margin)))
     weights = comfort.reward.weights
     hinge = dataclasses.replace(comfort, train=base.train, reward=dataclasses.replace(
         comfort.reward, inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
