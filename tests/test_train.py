@@ -457,8 +457,9 @@ def test_a_run_is_kept_only_while_its_start_is_the_policy_it_started_from(tiny, 
     with pytest.raises(UsageError, match="started from another policy than"):
         train(cfg, 1, "mpdqn", 6, tuned, episodes=8, resume=True, progress=False)
     assert (tuned / "policy.msgpack").read_bytes() == before
-    # A run from scratch, or one trained before the digest was recorded, is not checked.
+    # A run from scratch, one whose start is gone, or one trained before the digest was recorded, is not checked.
     assert run_finished(tiny, other, 4)
+    assert run_finished(with_overrides(tiny, [f"train.init_policy={tmp_path / 'gone'}"]), tuned, 4)
     info = json.loads((tuned / "run.json").read_text())
     del info["init_policy_digest"]
     (tuned / "run.json").write_text(json.dumps(info))

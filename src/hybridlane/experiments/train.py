@@ -617,9 +617,9 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
-    in the inverse-TTC stage, margins and R3 and R4 scales) and no stages of its own; ``train.init_policy`` is set
-    by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that many
-    stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
+    in the inverse-TTC stage, margins and R3 and R4 scales) and no stages of its own; ``train.init_policy``
+    is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that
+    many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
@@ -886,12 +886,17 @@ def _initial_networks(state, cfg: Config, spec: str):
 def _check_start(cfg: Config, digest: str | None, run_dir: Path) -> None:
     """A run that started from ``train.init_policy`` is kept (reused or resumed) only while that policy is the
     one it started from: a refine stage's start is the stage before's exam winner, which a new exam (another
-    ``refine.exam_episodes``) may change. Runs without a recorded digest (before session 10) pass."""
+    ``refine.exam_episodes``) may change. Runs without a recorded digest (before session 10) pass, and so
+    do runs whose start is gone or unreadable: there is nothing to compare, and the run itself is whole."""
     from hybridlane.agents.policy import load_policy
 
     if not (cfg.train.init_policy and digest):
         return
-    if load_policy(cfg.train.init_policy).digest() != digest:
+    try:
+        start = load_policy(cfg.train.init_policy)
+    except UsageError:
+        return
+    if start.digest() != digest:
         raise UsageError(f"{run_dir} started from another policy than {cfg.train.init_policy} holds now (a new exam "
                          "there kept another one): choose another --out or move that run away")
 
