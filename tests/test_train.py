@@ -466,6 +466,39 @@ def test_a_run_is_kept_only_while_its_start_is_the_policy_it_started_from(tiny, 
     assert run_finished(cfg, tuned, 4)
 
 
+def test_perturb_scale_widens_the_training_starts_only(tiny, tmp_path, monkeypatch):
+    """train.perturb_scale: the training episodes' environment perturbs its starts k times as far (position,
+    speed); the checks and the exam keep traffic's own perturbation."""
+    import hybridlane.envs
+    from hybridlane.experiments.train import training_env_config
+
+    cfg = with_overrides(tiny, ["train.perturb_scale=2.5", "traffic.perturb_position=2", "traffic.perturb_speed=0.4"])
+    env_cfg = training_env_config(cfg)
+    assert (env_cfg.traffic.perturb_position, env_cfg.traffic.perturb_speed) == (5.0, 1.0)
+    assert training_env_config(tiny) is tiny
+    seen = []
+    real_env, real_checks = hybridlane.envs.LaneChangeVectorEnv, train_module.run_checks
+
+    def env_spy(num_envs, scenario, config, *args, **kwargs):
+        seen.append(("train", config.traffic.perturb_position))
+        return real_env(num_envs, scenario, config, *args, **kwargs)
+
+    def checks_spy(controller, scenario, config, starts):
+        seen.append(("check", config.traffic.perturb_position))
+        return real_checks(controller, scenario, config, starts)
+
+    monkeypatch.setattr(hybridlane.envs, "LaneChangeVectorEnv", env_spy)
+    monkeypatch.setattr(train_module, "run_checks", checks_spy)
+    train(with_overrides(cfg, ["train.exam_episodes=2"]), 1, "mpdqn", 2, tmp_path / "wide", episodes=4,
+          progress=False)
+    assert ("train", 5.0) in seen and ("check", 2.0) in seen and ("check", 5.0) not in seen
+    # the same seeds start elsewhere under the wider perturbation
+    def first_obs(c):
+        return real_env(4, 1, c).reset(seed=[11, 12, 13, 14], options={"perturb": True})[0]
+
+    assert not np.allclose(first_obs(cfg), first_obs(env_cfg))
+
+
 def test_comparison_margin_and_the_criteria_score():
     from hybridlane.experiments.train import MARGIN_MEASURES, check_score, comparison_margin
 
@@ -576,6 +609,9 @@ def test_refine_stages_of_a_config():
     assert (e2.reward.inverse_ttc_delta_1_margin, e2.reward.inverse_ttc_delta_2_margin) == (0.3, 3.0)
     assert e2.reward.weights.lane_keeping == 1.0 and e1.reward.weights.lane_keeping == 4.0
     assert e1.reward.inverse_ttc_delta_2_margin == 0.0 and edged.reward.inverse_ttc_delta_2_margin == 0.0
+    wide = with_overrides(cfg, ["refine.perturb_scale=2"])
+    (_, w1, _), (_, w2, _) = refine_stages(wide)
+    assert (w1.train.perturb_scale, w2.train.perturb_scale, wide.train.perturb_scale) == (1.0, 2.0, 1.0)
     held = with_overrides(cfg, ["refine.car_following_scale=4", "reward.weights.car_following=0.5"])
     (_, h1, _), (_, h2, _) = refine_stages(held)
     assert (h1.reward.weights.car_following, h2.reward.weights.car_following) == (0.5, 2.0)

@@ -99,6 +99,12 @@ class TrainConfig:
         doc="start every training episode perturbed as the evaluation does (traffic.perturb_*); "
             "the greedy checks stay unperturbed",
     )
+    perturb_scale: float = param(
+        1.0, "", "ours (docs/agent.md, session 10)", lo=0.0,
+        doc="the training episodes' perturbation (traffic.perturb_position and perturb_speed) times this: wider "
+            "starts than the evaluation's for a policy that must hold on all of them; the checks, the exam and "
+            "the evaluation keep traffic's",
+    )
     eval_every: int = param(
         25, "episodes", "ours", lo=1, doc="a greedy unperturbed episode (the success check) after this many episodes",
     )
@@ -211,6 +217,11 @@ class RefineConfig:
         1.0, "", "ours (docs/agent.md, \"R4's hurry\")", lo=0.0,
         doc="reward.weights.lane_keeping (R4) times this in the inverse-TTC stage: R4 charges every second "
             "before the crossing, so at the paper's weight waiting until a car is delta_2 away does not pay",
+    )
+    perturb_scale: float = param(
+        1.0, "", "ours (docs/agent.md, session 10)", lo=0.0,
+        doc="train.perturb_scale in the inverse-TTC stages: their candidates pass about 99% of the exam's "
+            "starts at best, and the evaluation needs all",
     )
     car_following_scale: float = param(
         1.0, "", "ours (docs/agent.md, session 10)", lo=0.0,

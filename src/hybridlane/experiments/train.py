@@ -70,6 +70,19 @@ ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_thread
 # ---------------------------------------------------------------------------
 # The greedy check
 # ---------------------------------------------------------------------------
+def training_env_config(cfg: Config) -> Config:
+    """The config of the training episodes' environment: ``train.perturb_scale`` widens (or narrows) the
+    perturbation of their starts; the checks, the exam and the evaluation use ``cfg`` as it is."""
+    import dataclasses
+
+    k = cfg.train.perturb_scale
+    if k == 1.0:
+        return cfg
+    t = cfg.traffic
+    return dataclasses.replace(cfg, traffic=dataclasses.replace(
+        t, perturb_position=t.perturb_position * k, perturb_speed=t.perturb_speed * k))
+
+
 def greedy_episode(controller, scenario: int, cfg: Config, perturb: bool = False, seed: int = 0) -> dict[str, Any]:
     """Run one episode of ``controller`` (contract 1) and summarise what the success check needs.
 
@@ -429,7 +442,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     # candidates even when later checks outrank it on the check's starts (docs/agent.md, session 9).
     start_episode = 0 if tc.keep_best and tc.init_policy else None
     e = tc.num_envs
-    env = LaneChangeVectorEnv(e, scenario, cfg)
+    env = LaneChangeVectorEnv(e, scenario, training_env_config(cfg))
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
     scale = cfg.reward.training_scale  # Sec. 3: rewards x 1e-3 in training
     ratio = cfg.agent.updates_per_transition
@@ -617,9 +630,10 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
-    in the inverse-TTC stage, margins and R3 and R4 scales) and no stages of its own; ``train.init_policy``
-    is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that
-    many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
+    in the inverse-TTC stage, margins, R3's and R4's scales and the training starts' perturbation scale)
+    and no stages of its own; ``train.init_policy`` is set by ``train_and_refine``. With
+    ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that many stages (``inverse-ttc-1``, ...),
+    their thresholds ``hinge_thresholds``."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
@@ -636,7 +650,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         train=dataclasses.replace(base.train, margin_measures=(
             base.train.margin_measures if r.comfort_stage_margin == "both" else r.comfort_stage_margin)))
     weights = comfort.reward.weights
-    hinge = dataclasses.replace(comfort, train=base.train, reward=dataclasses.replace(
+    hinge = dataclasses.replace(comfort, train=dataclasses.replace(
+        base.train, perturb_scale=base.train.perturb_scale * r.perturb_scale), reward=dataclasses.replace(
         comfort.reward, inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
         inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
         weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
