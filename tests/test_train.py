@@ -609,6 +609,15 @@ def test_refine_stages_of_a_config():
     assert (e2.reward.inverse_ttc_delta_1_margin, e2.reward.inverse_ttc_delta_2_margin) == (0.3, 3.0)
     assert e2.reward.weights.lane_keeping == 1.0 and e1.reward.weights.lane_keeping == 4.0
     assert e1.reward.inverse_ttc_delta_2_margin == 0.0 and edged.reward.inverse_ttc_delta_2_margin == 0.0
+    # the last stage's exam tolerance (its winner is the run's policy); -1 keeps the others'
+    strict = with_overrides(cfg, ["refine.exam_tolerance=4", "refine.last_exam_tolerance=0",
+                                  "refine.inverse_ttc_stages=3"])
+    assert [c.train.exam_tolerance for _, c, _ in refine_stages(strict)] == [4, 4, 4, 0]
+    assert [c.train.exam_tolerance for _, c, _ in refine_stages(with_overrides(strict, [
+        "refine.last_exam_tolerance=-1"]))] == [4, 4, 4, 4]
+    comfort_only = with_overrides(preset("default"), ["refine.comfort_episodes=5", "refine.exam_tolerance=3",
+                                                      "refine.last_exam_tolerance=1"])
+    assert [c.train.exam_tolerance for _, c, _ in refine_stages(comfort_only)] == [1]
     wide = with_overrides(cfg, ["refine.perturb_scale=2"])
     (_, w1, _), (_, w2, _) = refine_stages(wide)
     assert (w1.train.perturb_scale, w2.train.perturb_scale, wide.train.perturb_scale) == (1.0, 2.0, 1.0)

@@ -251,6 +251,12 @@ class RefineConfig:
             "them with train's alone): a stage's aim is criterion 6, so a candidate nearly as good on criteria "
             "1-5 with a smaller margin may win",
     )
+    last_exam_tolerance: int = param(
+        -1, "episodes", "ours (docs/agent.md, \"Wider starts in the hinge stages\")", lo=-1,
+        doc="the exam tolerance of the chain's last stage, whose winner is the run's policy: 0 keeps only the "
+            "candidates that pass as many of its starts as the best, as criteria 1-5 must hold in every "
+            "evaluation episode; -1 = the other stages' tolerance",
+    )
     exam_episodes: int = param(
         0, "episodes", "ours (docs/agent.md, session 10)", lo=0,
         doc="train.exam_episodes of the stages (the training before them keeps train's): a stage's exam decides "

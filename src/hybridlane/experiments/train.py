@@ -630,8 +630,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
-    in the inverse-TTC stage, margins, R3's and R4's scales and the training starts' perturbation scale)
-    and no stages of its own; ``train.init_policy`` is set by ``train_and_refine``. With
+    in the inverse-TTC stage, margins, R3's and R4's scales and the training starts' perturbation scale),
+    ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own; ``train.init_policy`` is set by ``train_and_refine``. With
     ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that many stages (``inverse-ttc-1``, ...),
     their thresholds ``hinge_thresholds``."""
     import dataclasses
@@ -663,7 +663,12 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         name = "inverse-ttc" if len(thresholds) == 1 else f"inverse-ttc-{i}"
         stages.append((name, dataclasses.replace(hinge, reward=dataclasses.replace(
             hinge.reward, inverse_ttc_threshold=threshold)), r.inverse_ttc_episodes))
-    return [stage for stage in stages if stage[2] > 0]
+    stages = [stage for stage in stages if stage[2] > 0]
+    if stages and r.last_exam_tolerance >= 0:  # the last stage's winner is the run's policy
+        name, last, n = stages[-1]
+        stages[-1] = (name, dataclasses.replace(last, train=dataclasses.replace(
+            last.train, exam_tolerance=r.last_exam_tolerance)), n)
+    return stages
 
 
 def hinge_thresholds(refine) -> list[float]:
