@@ -164,7 +164,10 @@ class PDQN:
     # -- the two networks as functions of (params, raw observation) -----------
     def parameters(self, actor_params, obs: jax.Array) -> jax.Array:
         """x_k(s; omega) for every k, inside k's range of Table 1: [..., 3, 2] in m/s^2."""
-        u = self.actor_net.apply(actor_params, obs / self.obs_scale)
+        return self.to_ranges(self.actor_net.apply(actor_params, obs / self.obs_scale))
+
+    def to_ranges(self, u: jax.Array) -> jax.Array:
+        """The actor's output u in [-1, 1] mapped onto each k's range of Table 1 (m/s^2)."""
         return self.low + 0.5 * (u + 1.0) * (self.high - self.low)
 
     def q_values(self, critic_params, obs: jax.Array, x: jax.Array) -> jax.Array:
@@ -214,7 +217,7 @@ class PDQN:
         """
         obs = batch["obs"]
         u = self.actor_net.apply(actor_params, obs / self.obs_scale)  # [B, 3, 2] in [-1, 1]
-        x = self.low + 0.5 * (u + 1.0) * (self.high - self.low)  # = self.parameters(actor_params, obs)
+        x = self.to_ranges(u)  # = self.parameters(actor_params, obs), u kept for the smoothness term
         q = self.q_values(jax.lax.stop_gradient(critic_params), obs, x)
         loss = -jnp.mean(jnp.sum(q, axis=-1))
         if self.cfg.smoothness_temporal > 0:  # a Python branch: lambda_T = 0 compiles Eq. 27 alone

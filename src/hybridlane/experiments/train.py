@@ -70,19 +70,6 @@ ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_thread
 # ---------------------------------------------------------------------------
 # The greedy check
 # ---------------------------------------------------------------------------
-def training_env_config(cfg: Config) -> Config:
-    """The config of the training episodes' environment: ``train.perturb_scale`` widens (or narrows) the
-    perturbation of their starts; the checks, the exam and the evaluation use ``cfg`` as it is."""
-    import dataclasses
-
-    k = cfg.train.perturb_scale
-    if k == 1.0:
-        return cfg
-    t = cfg.traffic
-    return dataclasses.replace(cfg, traffic=dataclasses.replace(
-        t, perturb_position=t.perturb_position * k, perturb_speed=t.perturb_speed * k))
-
-
 def greedy_episode(controller, scenario: int, cfg: Config, perturb: bool = False, seed: int = 0) -> dict[str, Any]:
     """Run one episode of ``controller`` (contract 1) and summarise what the success check needs.
 
@@ -226,6 +213,19 @@ def episode_budget(cfg: Config, scenario: int) -> int:
 def curriculum_source(cfg: Config, scenario: int) -> int:
     """The scenario whose trained policy ``scenario`` starts from (``curriculum.scenario_3_from``); 0 = none."""
     return cfg.curriculum.scenario_3_from if scenario == 3 else 0
+
+
+def training_env_config(cfg: Config) -> Config:
+    """The config of the training episodes' environment: ``train.perturb_scale`` widens (or narrows) the
+    perturbation of their starts; the checks, the exam and the evaluation use ``cfg`` as it is."""
+    import dataclasses
+
+    k = cfg.train.perturb_scale
+    if k == 1.0:
+        return cfg
+    t = cfg.traffic
+    return dataclasses.replace(cfg, traffic=dataclasses.replace(
+        t, perturb_position=t.perturb_position * k, perturb_speed=t.perturb_speed * k))
 
 
 def epsilon_at(cfg: Config, episode: int) -> float:
@@ -631,9 +631,9 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
     in the inverse-TTC stage, margins, R3's and R4's scales and the training starts' perturbation scale),
-    ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own; ``train.init_policy`` is set by ``train_and_refine``. With
-    ``refine.inverse_ttc_stages`` > 1 the inverse-TTC stage is that many stages (``inverse-ttc-1``, ...),
-    their thresholds ``hinge_thresholds``."""
+    ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
+    ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
+    inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
