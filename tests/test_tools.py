@@ -1,4 +1,4 @@
-"""The diagnostic scripts under tools/ (ittc_peaks.py, reward_terms.py) on real episodes."""
+"""The diagnostic scripts under tools/ (ittc_peaks.py, reward_terms.py, s4_plan.py) on real episodes."""
 
 import importlib.util
 from pathlib import Path
@@ -42,3 +42,28 @@ def test_reward_terms_sum_to_the_return(capsys):
     terms, ret = np.array(row[1:-1], float), float(row[-1])
     assert len(terms) == 8 and abs(terms.sum() - ret) <= 8  # each cell is rounded to a unit
     assert terms[3] < -1000  # R4 charges the time in lane 1 while lane 2 is ideal
+
+
+def test_s4_plan_replays_as_planned_and_passes_criteria_1_to_5():
+    """A scenario-4 plan (tools/s4_plan.py) replayed on the simulation core: the comfort C the programme
+    minimised is the one metrics.py measures (the plan's kinematics are Eq. 3-4's), the inverse TTC stays
+    within the cap, and criteria 1-5 hold on that start (docs/agent.md, session 11)."""
+    from hybridlane.experiments.criteria import episode_checks
+    from hybridlane.experiments.evaluate import episode_seeds
+    from hybridlane.experiments.record import record_batch
+
+    plan = _tool("s4_plan")
+    cfg, cap = preset("default"), 0.09
+    seed = episode_seeds(1000, 1)[1]  # tools/criteria.py's first perturbed start
+    mobil = MobilIdmController(cfg)
+    start = record_episode(LaneChangeEnv(4, evaluation_config(mobil, cfg)), mobil, seed=seed, perturb=True)
+    best = plan.plan_episode(((start.pivot("x"), start.pivot("y"), start.pivot("vx"), start.pivot("vy")), cfg, cap))
+    assert best is not None
+    cost, tc, duration, longitudinal, lateral = best
+    (table,) = record_batch(cfg, 4, plan.PlannedManoeuvre(cfg, [lateral], [longitudinal]), [seed], [True])
+    assert table.pivot("y").shape == start.pivot("y").shape  # the same episode length: no early end
+    assert metrics.comfort(table) == pytest.approx(cost, rel=1e-6)
+    assert metrics.max_inverse_ttc(table, cfg) <= cap + 1e-6
+    checks = episode_checks(table, 4, cfg)
+    assert all(checks[name] for name in ("safe", "lanes", "no_lingering", "v2", "time_gap"))
+    assert checks["v2_relation"] == "ahead"

@@ -1,0 +1,192 @@
+"""Planned reference manoeuvres for scenario 4: how low can C go while the time gap and the inverse TTC hold?
+
+    python tools/s4_plan.py [--episodes 40] [--seed 1000] [--cap 0.09] [--jobs 2]
+
+Question (issue 4's criteria 5 and 6 together): in scenario 4 MOBIL+IDM never catches V4 (its settled time
+gap fails in most episodes), and the agent that keeps the time gap has a higher comfort C (Eq. 29) than
+MOBIL+IDM. Is there any manoeuvre that passes V2, changes to lane 2, settles behind V4 within
+tau +-25% (criterion 5) and stays below MOBIL+IDM on both C and the max inverse TTC (Eq. 30)?
+
+The other vehicles do not react to the ego (sim/traffic.py: constant speed, and V3/V4 on the shared
+profile), so each start's leaders' trajectories are known in advance. Per start, this script plans the
+ego with that knowledge (an oracle, not a controller anyone could deploy):
+
+- lateral: a minimum-jerk move of the lane width from lane 1's centre, starting at ``t_c`` and lasting
+  ``T`` (grids below; T >= 8.5 s keeps its peak |a_x| under Table 1's 0.3 m/s^2), held constant over
+  each decision step as the agent's actions are;
+- longitudinal: one acceleration per decision step (|a_y| <= 3 m/s^2, Table 1), the convex quadratic
+  programme min sum(a_x^2 + a_y^2) (Eq. 29 up to the step count) subject to, at every physics step,
+  the settled time gap (dy - d_s) / v in [0.75, 1.25] tau to V4 over the last 15 s (linear in y and v
+  once multiplied by v), the longitudinal inverse TTC at most ``cap`` wherever |dx| < delta_1 (for a
+  vehicle ahead, v - v_j <= cap (y_j - y)), the lateral case only where |dy| >= delta_2 whenever the
+  lateral plan's closing ratio exceeds ``cap``, a body length of gap where the bodies overlap sideways,
+  and at least a body length ahead of V2 at the crossing (criterion 4: not alongside).
+
+Each plan's (t_c, T) is the best of the grid, and the plans are then replayed through the simulation
+core as a batched controller (``record_batch``, decision step 0.5 s), so every number printed is
+measured by experiments/metrics.py and experiments/criteria.py on the same starts as ``tools/criteria.py``
+(the unperturbed start is left out of the means, as criterion 6's statistic leaves it out). A plan is an
+upper bound on the best C at that cap: the lateral shape and the grid are choices, not optima.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+from scipy.optimize import linprog, minimize
+
+from hybridlane.config import Config, preset
+from hybridlane.experiments.criteria import check_criteria, details_table
+from hybridlane.experiments.evaluate import evaluate, make_controller
+
+SCENARIO = 4
+V2 = 2  # Table 3's V2 (index in the episode table)
+LEADER = 4  # V4, the leader in lane 2 the ego settles behind
+SETTLED_S = 15.0  # criteria.SETTLED_S
+GAP_BAND = (0.76, 1.24)  # tau +-25% (criteria.TIME_GAP_TOLERANCE), less a little for the float edge
+DURATIONS = (8.5, 10.0, 12.0)  # s, lateral move T
+START_STEP = 1.0  # s, grid of t_c
+CROSS_BY = 14.5  # s, the crossing (t_c + T / 2) no later than this (criterion 3: 15 s)
+
+
+def lateral_plan(x0: float, width: float, tc: float, duration: float, n_steps: int, cfg: Config):
+    """Per physics step lateral accelerations [n] (held per decision step) and the positions [n + 1]."""
+    dt, ds = cfg.dynamics.dt, cfg.dynamics.decision_steps
+    t_mid = (np.arange(n_steps) // ds * ds + ds / 2) * dt  # the decision step's midpoint
+    s = (t_mid - tc) / duration
+    inside = (s > 0) & (s < 1)
+    acc = np.where(inside, width / duration**2 * (60 * s - 180 * s**2 + 120 * s**3), 0.0)
+    vx, x = np.zeros(n_steps + 1), np.full(n_steps + 1, x0)
+    for k in range(n_steps):  # Eq. 3-4
+        x[k + 1] = x[k] + vx[k] * dt + 0.5 * acc[k] * dt * dt
+        vx[k + 1] = vx[k] + acc[k] * dt
+    return acc, x, vx
+
+
+def plan_episode(args) -> tuple[float, float, float, np.ndarray, np.ndarray] | None:
+    """The best (cost, t_c, T, a_y per decision, a_x per physics step) over the grid, or None if none is feasible."""
+    table_arrays, cfg, cap = args
+    X, Y, VX, VY = table_arrays
+    dt, ds = cfg.dynamics.dt, cfg.dynamics.decision_steps
+    rc, road = cfg.reward, cfg.road
+    n = Y.shape[0] - 1
+    m = -(-n // ds)
+    t = np.arange(n + 1) * dt
+    hold = np.kron(np.eye(m), np.ones((ds, 1)))[:n]  # a_k = u_(k // ds)
+    lv = np.vstack([np.zeros((1, n)), dt * np.tril(np.ones((n, n)))])  # v_k - v_0 over a_0..a_(n-1)
+    ly = np.vstack([np.zeros((1, n)), np.tril(np.ones((n, n)))]) @ (lv[:-1] * dt + 0.5 * dt * dt * np.eye(n))
+    vu, yu = lv @ hold, ly @ hold
+    v0, y0, x0 = VY[0, 0], Y[0, 0], X[0, 0]
+    vb, yb = v0 + 0 * t, y0 + v0 * t
+    settled = t >= t[-1] - SETTLED_S
+    gap_to = Y[:, LEADER] - rc.standstill_distance
+    lo, hi = GAP_BAND[0] * rc.tau, GAP_BAND[1] * rc.tau
+    best = None
+    for duration in DURATIONS:
+        for tc in np.arange(0.0, CROSS_BY - duration / 2 + 1e-9, START_STEP):
+            ax, x, vx = lateral_plan(x0, road.lane_width, tc, duration, n, cfg)
+            rows, rhs = [], []
+
+            def need(a, b, mask):  # a @ u + b >= 0 where mask
+                rows.append(a[mask])
+                rhs.append(b[mask])
+
+            need(-(yu + lo * vu), gap_to - yb - lo * vb, settled)  # (dy - d_s) >= lo v
+            need(yu + hi * vu, yb + hi * vb - gap_to, settled)  # (dy - d_s) <= hi v
+            for j in range(1, Y.shape[1]):
+                adx = np.abs(x - X[:, j])
+                lon_band, overlap = adx < rc.delta_1, adx < road.vehicle_width
+                closing_x = -np.sign(x - X[:, j]) * (vx - VX[:, j])
+                lat_hot = (closing_x > cap * np.maximum(adx, 1e-9)) & (adx >= road.vehicle_width)
+                if j == V2:  # the ego passes V2 first: ahead of it wherever they interact
+                    need(cap * yu + vu, cap * (yb - Y[:, j]) + vb - VY[:, j], lon_band)  # v_j - v <= cap (y - y_j)
+                    need(yu, yb - Y[:, j] - road.vehicle_length, overlap)
+                    need(yu, yb - Y[:, j] - rc.delta_2 - 0.01, lat_hot)
+                else:  # V1, V3, V4 stay ahead
+                    need(-(cap * yu + vu), cap * (Y[:, j] - yb) - vb + VY[:, j], lon_band)
+                    need(-yu, Y[:, j] - yb - road.vehicle_length, overlap)
+                    need(-yu, Y[:, j] - yb - rc.delta_2 - 0.01, lat_hot)
+            crossing = int(np.argmax(x >= road.lane_width))
+            need(yu[crossing : crossing + 1], np.atleast_1d(yb[crossing] - Y[crossing, V2] - road.vehicle_length - 0.5),
+                 np.ones(1, bool))
+            a_mat, b_vec = np.vstack(rows), np.concatenate(rhs)
+            limit = cfg.dynamics.longitudinal_accel_bound
+            if linprog(np.zeros(m), A_ub=-a_mat, b_ub=b_vec, bounds=(-limit, limit), method="highs").status != 0:
+                continue  # no command meets the constraints for this lateral move
+            lat_cost = float(ax @ ax)
+            res = minimize(lambda u: (np.sum((hold @ u) ** 2) + lat_cost) / n, np.zeros(m),
+                           jac=lambda u: 2 * hold.T @ (hold @ u) / n, method="SLSQP",
+                           bounds=[(-limit, limit)] * m,
+                           constraints=[{"type": "ineq", "fun": lambda u: a_mat @ u + b_vec, "jac": lambda u: a_mat}],
+                           options={"maxiter": 400, "ftol": 1e-10})
+            if res.success and (a_mat @ res.x + b_vec).min() > -1e-6 and (best is None or res.fun < best[0]):
+                best = (float(res.fun), float(tc), float(duration), res.x.copy(), ax)
+    return best
+
+
+class PlannedManoeuvre:
+    """Replays one plan per episode: (a_x, a_y) per physics step, held per decision step by construction."""
+
+    def __init__(self, cfg: Config, lateral: list[np.ndarray], longitudinal: list[np.ndarray]):
+        self.decision_steps = cfg.dynamics.decision_steps
+        self.dt, self.eps = cfg.dynamics.dt, cfg.dynamics.keep_lane_tolerance
+        self.lateral, self.longitudinal = lateral, longitudinal
+
+    def reset_batch(self, num_envs: int) -> None:
+        if num_envs != len(self.lateral):
+            raise ValueError(f"{num_envs} environments for {len(self.lateral)} plans")
+
+    def act_batch(self, obs, vehicles):
+        step = np.rint(np.asarray(vehicles["t"], float).reshape(-1) / self.dt).astype(int)
+        a_x = np.array([lat[min(s, lat.size - 1)] for lat, s in zip(self.lateral, step)])
+        a_y = np.array([lon[min(s // self.decision_steps, lon.size - 1)] for lon, s in zip(self.longitudinal, step)])
+        k = np.where(a_x > self.eps, 2, np.where(a_x < -self.eps, 0, 1))  # Table 1 never alters a command
+        return k.astype(np.int64), np.stack((a_x, a_y), axis=1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=40, help="perturbed starts (default 40)")
+    parser.add_argument("--seed", type=int, default=1000, help="seed of the starts (default 1000, as criteria.py)")
+    parser.add_argument("--cap", type=float, default=0.09, help="the plans' inverse-TTC cap, 1/s (default 0.09)")
+    parser.add_argument("--jobs", type=int, default=2, help="processes planning the starts (default 2)")
+    parser.add_argument("--policy", default="pretrained:s4", help="a policy shown beside them (default pretrained:s4)")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.seed < 0 or args.cap <= 0 or args.jobs < 1:
+        parser.error("--episodes and --jobs must be at least 1, --seed non-negative and --cap positive")
+    cfg = preset("default")
+    mobil = evaluate(make_controller("mobil-idm", SCENARIO, cfg), SCENARIO, args.episodes, args.seed, cfg,
+                     progress=False, keep_tables=True, name="mobil-idm")
+    work = [((tb.pivot("x"), tb.pivot("y"), tb.pivot("vx"), tb.pivot("vy")), cfg, args.cap) for tb in mobil.tables]
+    with ProcessPoolExecutor(args.jobs) as pool:
+        plans = list(pool.map(plan_episode, work))
+    missing = [i for i, p in enumerate(plans) if p is None]
+    if missing:
+        print(f"no feasible plan on episodes {missing}: they keep a zero command (and will fail)")
+    steps = [tb.pivot("y").shape[0] - 1 for tb in mobil.tables]
+    lateral = [p[4] if p else np.zeros(s) for p, s in zip(plans, steps)]
+    longitudinal = [p[3] if p else np.zeros(s) for p, s in zip(plans, steps)]
+    planned = evaluate(PlannedManoeuvre(cfg, lateral, longitudinal), SCENARIO, args.episodes, args.seed, cfg,
+                       progress=False, keep_tables=True, name="plan")
+    result = check_criteria(planned, mobil, SCENARIO, planned.config)
+    chosen = [(p[1], p[2]) for p in plans if p]
+    print(f"Scenario 4, planned manoeuvres (inverse-TTC cap {args.cap:g} 1/s) on the unperturbed start and "
+          f"{args.episodes} perturbed (seed {args.seed}); lateral move start t_c {min(c[0] for c in chosen):g}-"
+          f"{max(c[0] for c in chosen):g} s, duration {sorted({c[1] for c in chosen})} s\n")
+    print(details_table(result))
+    policy = make_controller(args.policy, SCENARIO, cfg)
+    theirs = evaluate(policy, SCENARIO, args.episodes, args.seed, getattr(policy, "config", cfg), progress=False,
+                      name=args.policy)
+    print("\nMeans over the perturbed starts: C (Eq. 29) and max inverse TTC (Eq. 30)\n")
+    print("| controller | C | max inverse TTC |\n|---|---|---|")
+    for name, res in (("plan", planned), ("mobil-idm", mobil), (args.policy, theirs)):
+        met = res.summary["metrics"]
+        print(f"| {name} | {met['comfort']['mean']:.3f} | {met['max_inverse_ttc']['mean']:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
