@@ -1,6 +1,6 @@
 """Planned reference manoeuvres for scenario 4: how low can C go while the time gap and the inverse TTC hold?
 
-    python tools/s4_plan.py [--episodes 40] [--seed 1000] [--cap 0.09] [--jobs 2]
+    python tools/s4_plan.py [--episodes 40] [--seed 1000] [--cap 0.09] [--jobs 2] [--reward CONFIG.toml ...]
 
 Question (issue 4's criteria 5 and 6 together): in scenario 4 MOBIL+IDM never catches V4 (its settled time
 gap fails in most episodes), and the agent that keeps the time gap has a higher comfort C (Eq. 29) than
@@ -27,6 +27,10 @@ core as a batched controller (``record_batch``, decision step 0.5 s), so every n
 measured by experiments/metrics.py and experiments/criteria.py on the same starts as ``tools/criteria.py``
 (the unperturbed start is left out of the means, as criterion 6's statistic leaves it out). A plan is an
 upper bound on the best C at that cap: the lateral shape and the grid are choices, not optima.
+
+``--reward CONFIG.toml`` (repeatable; a run's ``config.toml``, e.g. a refine stage's) then prints, per
+reward, each weighted term's mean sum and the return of the plans, MOBIL+IDM and the policy on the same
+perturbed starts (as tools/reward_terms.py): whether that reward ranks the planned manoeuvre first.
 """
 
 from __future__ import annotations
@@ -38,9 +42,10 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 from scipy.optimize import linprog, minimize
 
-from hybridlane.config import Config, preset
+from hybridlane.config import Config, ConfigError, load_config, preset
 from hybridlane.experiments.criteria import check_criteria, details_table
 from hybridlane.experiments.evaluate import evaluate, make_controller
+from hybridlane.sim.rewards import TERM_NAMES, weight_vector
 
 SCENARIO = 4
 V2 = 2  # Table 3's V2 (index in the episode table)
@@ -154,10 +159,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cap", type=float, default=0.09, help="the plans' inverse-TTC cap, 1/s (default 0.09)")
     parser.add_argument("--jobs", type=int, default=2, help="processes planning the starts (default 2)")
     parser.add_argument("--policy", default="pretrained:s4", help="a policy shown beside them (default pretrained:s4)")
+    parser.add_argument("--reward", action="append", default=[], metavar="CONFIG.toml",
+                        help="a config whose reward the three controllers are scored under (repeatable)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.seed < 0 or args.cap <= 0 or args.jobs < 1:
         parser.error("--episodes and --jobs must be at least 1, --seed non-negative and --cap positive")
     cfg = preset("default")
+    try:  # a bad file fails here, before the planning
+        rewards = {path: load_config(path) for path in args.reward}
+    except ConfigError as exc:
+        parser.error(str(exc))
     mobil = evaluate(make_controller("mobil-idm", SCENARIO, cfg), SCENARIO, args.episodes, args.seed, cfg,
                      progress=False, keep_tables=True, name="mobil-idm")
     work = [((tb.pivot("x"), tb.pivot("y"), tb.pivot("vx"), tb.pivot("vy")), cfg, args.cap) for tb in mobil.tables]
@@ -185,6 +196,17 @@ def main(argv: list[str] | None = None) -> int:
     for name, res in (("plan", planned), ("mobil-idm", mobil), (args.policy, theirs)):
         met = res.summary["metrics"]
         print(f"| {name} | {met['comfort']['mean']:.3f} | {met['max_inverse_ttc']['mean']:.3f} |")
+    for path, reward in rewards.items():
+        print(f"\nUnder the reward of {path}: each weighted term's mean sum over the perturbed starts, "
+              "and the return\n")
+        print("| controller | " + " | ".join(TERM_NAMES) + " | return |\n|---|" + "---|" * (len(TERM_NAMES) + 1))
+        for name, controller in (("plan", PlannedManoeuvre(reward, lateral, longitudinal)),
+                                 ("mobil-idm", make_controller("mobil-idm", SCENARIO, reward)), (args.policy, policy)):
+            res = evaluate(controller, SCENARIO, args.episodes, args.seed, reward, progress=False, keep_tables=True)
+            sums = np.mean([[w * np.nansum(tb.pivot(f"reward_{term}")[1:, 0]) for term, w in
+                             zip(TERM_NAMES, weight_vector(res.config))] for tb in res.tables[1:]], axis=0)
+            ret = np.mean([row["return"] for row in res.per_episode[1:]])
+            print(f"| {name} | " + " | ".join(f"{v:.0f}" for v in sums) + f" | {ret:.0f} |")
     return 0
 
 
