@@ -67,3 +67,23 @@ def test_s4_plan_replays_as_planned_and_passes_criteria_1_to_5():
     checks = episode_checks(table, 4, cfg)
     assert all(checks[name] for name in ("safe", "lanes", "no_lingering", "v2", "time_gap"))
     assert checks["v2_relation"] == "ahead"
+
+
+def test_s4_plan_rank_weights_solves_the_margin_lp_by_hand():
+    """rank_weights (tools/s4_plan.py --rank-against): the plans' margin over another controller is linear in
+    the free weights and the terminal penalty, so on a hand-built case the LP's optimum is at known bounds."""
+    plan = _tool("s4_plan")
+    from hybridlane.sim.rewards import TERM_NAMES, weight_vector
+
+    weights = weight_vector(preset("default"))
+    comfort = TERM_NAMES.index("comfort")
+    plan_terms, other_terms = np.zeros(len(TERM_NAMES)), np.zeros(len(TERM_NAMES))
+    plan_terms[comfort], other_terms[comfort] = -10.0, -20.0  # the plan is smoother
+    # the other ends every episode in an exit: margin = 10 w_comfort - 1 x penalty, largest at both bounds
+    text = plan.rank_weights({"plan": (plan_terms, 0.0), "other": (other_terms, 1.0)}, weights)
+    high_comfort, low_penalty = plan.WEIGHT_BOUNDS["comfort"][1], plan.PENALTY_BOUNDS[0]
+    assert f"comfort {high_comfort:.3g}" in text and "ranks the plans first" in text
+    assert f"margin {10 * high_comfort - low_penalty:.0f}" in text
+    other_terms[comfort] = 0.0  # now the other is smoother and never fails: no weights rank the plan first
+    text = plan.rank_weights({"plan": (plan_terms, 0.0), "other": (other_terms, 0.0)}, weights)
+    assert "cannot rank the plans first" in text and "comfort 0," in text

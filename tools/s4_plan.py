@@ -31,6 +31,13 @@ upper bound on the best C at that cap: the lateral shape and the grid are choice
 ``--reward CONFIG.toml`` (repeatable; a run's ``config.toml``, e.g. a refine stage's) then prints, per
 reward, each weighted term's mean sum and the return of the plans, MOBIL+IDM and the policy on the same
 perturbed starts (as tools/reward_terms.py): whether that reward ranks the planned manoeuvre first.
+With ``--rank-against SPEC`` (repeatable: policies, checkpoints, ``mobil-idm``) it also solves, per reward,
+the linear programme over the weights of R3, R4, the comfort term and the inverse-TTC term and the
+terminal penalty (within ``WEIGHT_BOUNDS`` and ``PENALTY_BOUNDS``; every other weight and R3's floor as in
+that reward) that
+maximises the smallest return margin of the plans over the policy and every SPEC. The terms are linear
+in their weights, so this is exact for these controllers on these starts; a positive margin says that
+such a reward ranks the plan first among them, not that training would find it.
 """
 
 from __future__ import annotations
@@ -55,6 +62,11 @@ GAP_BAND = (0.76, 1.24)  # tau +-25% (criteria.TIME_GAP_TOLERANCE), less a littl
 DURATIONS = (8.5, 10.0, 12.0)  # s, lateral move T
 START_STEP = 1.0  # s, grid of t_c
 CROSS_BY = 14.5  # s, the crossing (t_c + T / 2) no later than this (criterion 3: 15 s)
+# --rank-against: the weights the linear programme may choose, (low, high); default preset 0.5, 3, 0.3, 0,
+# and reward.terminal_penalty (raw units, once per collision or exit; default -1000)
+WEIGHT_BOUNDS = {"car_following": (0.1, 5.0), "lane_keeping": (0.3, 3.0), "comfort": (0.0, 30.0),
+                 "inverse_ttc": (0.0, 600.0)}
+PENALTY_BOUNDS = (-20000.0, -1000.0)
 
 
 def lateral_plan(x0: float, width: float, tc: float, duration: float, n_steps: int, cfg: Config):
@@ -161,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--policy", default="pretrained:s4", help="a policy shown beside them (default pretrained:s4)")
     parser.add_argument("--reward", action="append", default=[], metavar="CONFIG.toml",
                         help="a config whose reward the three controllers are scored under (repeatable)")
+    parser.add_argument("--rank-against", action="append", default=[], metavar="SPEC",
+                        help="with --reward: the weights that rank the plans first against these too (repeatable)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.seed < 0 or args.cap <= 0 or args.jobs < 1:
         parser.error("--episodes and --jobs must be at least 1, --seed non-negative and --cap positive")
@@ -200,15 +214,42 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nUnder the reward of {path}: each weighted term's mean sum over the perturbed starts, "
               "and the return\n")
         print("| controller | " + " | ".join(TERM_NAMES) + " | return |\n|---|" + "---|" * (len(TERM_NAMES) + 1))
-        for name, controller in (("plan", PlannedManoeuvre(reward, lateral, longitudinal)),
-                                 ("mobil-idm", make_controller("mobil-idm", SCENARIO, reward)), (args.policy, policy)):
+        raw = {}  # controller -> (unweighted term sums [terms], episodes ending in a collision or an exit: fraction)
+        others = [("mobil-idm", make_controller("mobil-idm", SCENARIO, reward)), (args.policy, policy)]
+        others += [(spec, make_controller(spec, SCENARIO, reward)) for spec in args.rank_against]
+        weights = weight_vector(reward)
+        for name, controller in [("plan", PlannedManoeuvre(reward, lateral, longitudinal))] + others:
             res = evaluate(controller, SCENARIO, args.episodes, args.seed, reward, progress=False, keep_tables=True)
-            sums = np.mean([[w * np.nansum(tb.pivot(f"reward_{term}")[1:, 0]) for term, w in
-                             zip(TERM_NAMES, weight_vector(res.config))] for tb in res.tables[1:]], axis=0)
+            terms = np.mean([[np.nansum(tb.pivot(f"reward_{term}")[1:, 0]) for term in TERM_NAMES]
+                             for tb in res.tables[1:]], axis=0)
             ret = np.mean([row["return"] for row in res.per_episode[1:]])
-            print(f"| {name} | " + " | ".join(f"{v:.0f}" for v in sums) + f" | {ret:.0f} |")
+            raw[name] = (terms, np.mean([row["collision"] or row["boundary_exit"] for row in res.per_episode[1:]]))
+            print(f"| {name} | " + " | ".join(f"{v:.0f}" for v in terms * weights) + f" | {ret:.0f} |")
+        if args.rank_against:
+            print(rank_weights(raw, weights))
     return 0
 
+
+def rank_weights(raw: dict[str, tuple[np.ndarray, float]], weights: np.ndarray) -> str:
+    """The LP of ``--rank-against``: the weights in WEIGHT_BOUNDS and the terminal penalty in PENALTY_BOUNDS
+    maximising the smallest margin of the plans' mean return over each other controller's."""
+    free = [TERM_NAMES.index(name) for name in WEIGHT_BOUNDS]
+    fixed = np.array(weights, float)
+    fixed[free] = 0.0
+    plan_terms, plan_failed = raw["plan"]
+    rows, rhs = [], []
+    for name, (terms, failed) in raw.items():
+        if name == "plan":
+            continue
+        diff = plan_terms - terms  # margin = diff[free] @ w + (plan_failed - failed) p + diff @ fixed >= m
+        rows.append(np.concatenate([-diff[free], [failed - plan_failed, 1.0]]))
+        rhs.append(diff @ fixed)
+    res = linprog(np.append(np.zeros(len(free) + 1), -1.0), A_ub=np.array(rows), b_ub=np.array(rhs),
+                  bounds=list(WEIGHT_BOUNDS.values()) + [PENALTY_BOUNDS, (None, None)], method="highs")
+    chosen = ", ".join(f"{name} {w:.3g}" for name, w in zip(list(WEIGHT_BOUNDS) + ["terminal_penalty"], res.x[:-1]))
+    verdict = "ranks the plans first" if res.x[-1] > 0 else "cannot rank the plans first"
+    return (f"\nWeights within {WEIGHT_BOUNDS}, terminal penalty within {PENALTY_BOUNDS}, that maximise the plans' "
+            f"smallest return margin over the others: {chosen}; margin {res.x[-1]:.0f} (that reward {verdict})")
 
 if __name__ == "__main__":
     sys.exit(main())
