@@ -16,7 +16,7 @@ ego with that knowledge (an oracle, not a controller anyone could deploy):
   each decision step as the agent's actions are;
 - longitudinal: one acceleration per decision step (|a_y| <= 3 m/s^2, Table 1), the convex quadratic
   programme min sum(a_x^2 + a_y^2) (Eq. 29 up to the step count) subject to, at every physics step,
-  the settled time gap (dy - d_s) / v in [0.75, 1.25] tau to V4 over the last 15 s (linear in y and v
+  the settled time gap (dy - d_s) / v within tau +-25% to V4 over the last 15 s (linear in y and v
   once multiplied by v), the longitudinal inverse TTC at most ``cap`` wherever |dx| < delta_1 (for a
   vehicle ahead, v - v_j <= cap (y_j - y)), the lateral case only where |dy| >= delta_2 whenever the
   lateral plan's closing ratio exceeds ``cap``, a body length of gap where the bodies overlap sideways,
@@ -34,8 +34,7 @@ perturbed starts (as tools/reward_terms.py): whether that reward ranks the plann
 With ``--rank-against SPEC`` (repeatable: policies, checkpoints, ``mobil-idm``) it also solves, per reward,
 the linear programme over the weights of R3, R4, the comfort term and the inverse-TTC term and the
 terminal penalty (within ``WEIGHT_BOUNDS`` and ``PENALTY_BOUNDS``; every other weight and R3's floor as in
-that reward) that
-maximises the smallest return margin of the plans over the policy and every SPEC. The terms are linear
+that reward) that maximises the smallest return margin of the plans over the policy and every SPEC. The terms are linear
 in their weights, so this is exact for these controllers on these starts; a positive margin says that
 such a reward ranks the plan first among them, not that training would find it.
 """
@@ -50,18 +49,19 @@ import numpy as np
 from scipy.optimize import linprog, minimize
 
 from hybridlane.config import Config, ConfigError, load_config, preset
-from hybridlane.experiments.criteria import check_criteria, details_table
+from hybridlane.experiments.criteria import (LINGER_LIMIT_S, SETTLED_S, TIME_GAP_TOLERANCE, check_criteria,
+                                             details_table)
 from hybridlane.experiments.evaluate import evaluate, make_controller
+from hybridlane.experiments.train import V2_INDEX as V2
 from hybridlane.sim.rewards import TERM_NAMES, weight_vector
 
 SCENARIO = 4
-V2 = 2  # Table 3's V2 (index in the episode table)
 LEADER = 4  # V4, the leader in lane 2 the ego settles behind
-SETTLED_S = 15.0  # criteria.SETTLED_S
-GAP_BAND = (0.76, 1.24)  # tau +-25% (criteria.TIME_GAP_TOLERANCE), less a little for the float edge
+EDGE = 0.01  # kept off the criteria's bounds, so that float rounding does not fail them
+GAP_BAND = (1 - TIME_GAP_TOLERANCE + EDGE, 1 + TIME_GAP_TOLERANCE - EDGE)  # times tau (criterion 5)
 DURATIONS = (8.5, 10.0, 12.0)  # s, lateral move T
 START_STEP = 1.0  # s, grid of t_c
-CROSS_BY = 14.5  # s, the crossing (t_c + T / 2) no later than this (criterion 3: 15 s)
+CROSS_BY = LINGER_LIMIT_S - 0.5  # s, the crossing (t_c + T / 2) no later than this (criterion 3)
 # --rank-against: the weights the linear programme may choose, (low, high); default preset 0.5, 3, 0.3, 0,
 # and reward.terminal_penalty (raw units, once per collision or exit; default -1000)
 WEIGHT_BOUNDS = {"car_following": (0.1, 5.0), "lane_keeping": (0.3, 3.0), "comfort": (0.0, 30.0),
@@ -97,7 +97,7 @@ def plan_episode(args) -> tuple[float, float, float, np.ndarray, np.ndarray] | N
     ly = np.vstack([np.zeros((1, n)), np.tril(np.ones((n, n)))]) @ (lv[:-1] * dt + 0.5 * dt * dt * np.eye(n))
     vu, yu = lv @ hold, ly @ hold
     v0, y0, x0 = VY[0, 0], Y[0, 0], X[0, 0]
-    vb, yb = v0 + 0 * t, y0 + v0 * t
+    vb, yb = np.full_like(t, v0), y0 + v0 * t
     settled = t >= t[-1] - SETTLED_S
     gap_to = Y[:, LEADER] - rc.standstill_distance
     lo, hi = GAP_BAND[0] * rc.tau, GAP_BAND[1] * rc.tau
@@ -121,11 +121,11 @@ def plan_episode(args) -> tuple[float, float, float, np.ndarray, np.ndarray] | N
                 if j == V2:  # the ego passes V2 first: ahead of it wherever they interact
                     need(cap * yu + vu, cap * (yb - Y[:, j]) + vb - VY[:, j], lon_band)  # v_j - v <= cap (y - y_j)
                     need(yu, yb - Y[:, j] - road.vehicle_length, overlap)
-                    need(yu, yb - Y[:, j] - rc.delta_2 - 0.01, lat_hot)
+                    need(yu, yb - Y[:, j] - rc.delta_2 - EDGE, lat_hot)
                 else:  # V1, V3, V4 stay ahead
                     need(-(cap * yu + vu), cap * (Y[:, j] - yb) - vb + VY[:, j], lon_band)
                     need(-yu, Y[:, j] - yb - road.vehicle_length, overlap)
-                    need(-yu, Y[:, j] - yb - rc.delta_2 - 0.01, lat_hot)
+                    need(-yu, Y[:, j] - yb - rc.delta_2 - EDGE, lat_hot)
             crossing = int(np.argmax(x >= road.lane_width))
             need(yu[crossing : crossing + 1], np.atleast_1d(yb[crossing] - Y[crossing, V2] - road.vehicle_length - 0.5),
                  np.ones(1, bool))
@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
             terms = np.mean([[np.nansum(tb.pivot(f"reward_{term}")[1:, 0]) for term in TERM_NAMES]
                              for tb in res.tables[1:]], axis=0)
             ret = np.mean([row["return"] for row in res.per_episode[1:]])
-            raw[name] = (terms, np.mean([row["collision"] or row["boundary_exit"] for row in res.per_episode[1:]]))
+            raw[name] = (terms, np.mean([max(row["collision"], row["boundary_exit"]) for row in res.per_episode[1:]]))
             print(f"| {name} | " + " | ".join(f"{v:.0f}" for v in terms * weights) + f" | {ret:.0f} |")
         if args.rank_against:
             print(rank_weights(raw, weights))
@@ -250,6 +250,7 @@ def rank_weights(raw: dict[str, tuple[np.ndarray, float]], weights: np.ndarray) 
     verdict = "ranks the plans first" if res.x[-1] > 0 else "cannot rank the plans first"
     return (f"\nWeights within {WEIGHT_BOUNDS}, terminal penalty within {PENALTY_BOUNDS}, that maximise the plans' "
             f"smallest return margin over the others: {chosen}; margin {res.x[-1]:.0f} (that reward {verdict})")
+
 
 if __name__ == "__main__":
     sys.exit(main())
