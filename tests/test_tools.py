@@ -1,4 +1,4 @@
-"""The diagnostic scripts under tools/ (ittc_peaks.py, reward_terms.py, s4_plan.py) on real episodes."""
+"""The diagnostic scripts under tools/ (ittc_peaks.py, reward_terms.py, s4_plan.py, s4_clone.py) on real episodes."""
 
 import importlib.util
 from pathlib import Path
@@ -44,29 +44,80 @@ def test_reward_terms_sum_to_the_return(capsys):
     assert terms[3] < -1000  # R4 charges the time in lane 1 while lane 2 is ideal
 
 
-def test_s4_plan_replays_as_planned_and_passes_criteria_1_to_5():
-    """A scenario-4 plan (tools/s4_plan.py) replayed on the simulation core: the comfort C the programme
-    minimised is the one metrics.py measures (the plan's kinematics are Eq. 3-4's), the inverse TTC stays
-    within the cap, and criteria 1-5 hold on that start (docs/agent.md, session 11)."""
-    from hybridlane.experiments.criteria import episode_checks
+@pytest.fixture(scope="module")
+def s4_plan_replayed():
+    """tools/s4_plan.py's plan of tools/criteria.py's first perturbed scenario-4 start, and its replay."""
     from hybridlane.experiments.evaluate import episode_seeds
     from hybridlane.experiments.record import record_batch
 
     plan = _tool("s4_plan")
     cfg, cap = preset("default"), 0.09
-    seed = episode_seeds(1000, 1)[1]  # tools/criteria.py's first perturbed start
+    seed = episode_seeds(1000, 1)[1]
     mobil = MobilIdmController(cfg)
     start = record_episode(LaneChangeEnv(4, evaluation_config(mobil, cfg)), mobil, seed=seed, perturb=True)
     best = plan.plan_episode(((start.pivot("x"), start.pivot("y"), start.pivot("vx"), start.pivot("vy")), cfg, cap))
     assert best is not None
-    cost, tc, duration, longitudinal, lateral = best
-    (table,) = record_batch(cfg, 4, plan.PlannedManoeuvre(cfg, [lateral], [longitudinal]), [seed], [True])
-    assert table.pivot("y").shape == start.pivot("y").shape  # the same episode length: no early end
+    (table,) = record_batch(cfg, 4, plan.PlannedManoeuvre(cfg, [best[4]], [best[3]]), [seed], [True])
+    return {"cfg": cfg, "cap": cap, "start": start, "best": best, "table": table}
+
+
+def test_s4_plan_replays_as_planned_and_passes_criteria_1_to_5(s4_plan_replayed):
+    """A scenario-4 plan (tools/s4_plan.py) replayed on the simulation core: the comfort C the programme
+    minimised is the one metrics.py measures (the plan's kinematics are Eq. 3-4's), the inverse TTC stays
+    within the cap, and criteria 1-5 hold on that start (docs/agent.md, session 11)."""
+    from hybridlane.experiments.criteria import episode_checks
+
+    cfg, cap, table = s4_plan_replayed["cfg"], s4_plan_replayed["cap"], s4_plan_replayed["table"]
+    cost = s4_plan_replayed["best"][0]
+    assert table.pivot("y").shape == s4_plan_replayed["start"].pivot("y").shape  # the same length: no early end
     assert metrics.comfort(table) == pytest.approx(cost, rel=1e-6)
     assert metrics.max_inverse_ttc(table, cfg) <= cap + 1e-6
     checks = episode_checks(table, 4, cfg)
     assert all(checks[name] for name in ("safe", "lanes", "no_lingering", "v2", "time_gap"))
     assert checks["v2_relation"] == "ahead"
+
+
+def test_s4_clone_relabel_from_a_plans_state_gives_the_rest_of_the_plan(s4_plan_replayed):
+    """DAgger's label (tools/s4_clone.py relabel) is the programme solved from a visited state along the path
+    taken. On the plan's own replay it must give the plan's remaining commands (the tail of an optimal plan
+    is optimal from where it stands), at tier 0 (the plans' own constraints)."""
+    clone = _tool("s4_clone")
+    cfg, table, best = s4_plan_replayed["cfg"], s4_plan_replayed["table"], s4_plan_replayed["best"]
+    traffic = tuple(table.pivot(name) for name in ("x", "y", "vx", "vy"))
+    band = clone.s4_plan.TIME_GAP_TOLERANCE - clone.s4_plan.EDGE
+    decision = 6  # 3 s: before the lane change and the crossing
+    u, tier = clone.relabel_state(traffic, decision * cfg.dynamics.decision_steps, cfg, s4_plan_replayed["cap"],
+                                  band, soft=0.0)
+    assert tier == 0
+    np.testing.assert_allclose(u, best[3][decision:], atol=2e-3)
+    assert np.abs(best[3][decision:]).max() > 0.2  # not a trivial (all-zero) tail
+
+
+def test_s4_clone_fits_demonstrated_commands_and_lane_decisions():
+    """tools/s4_clone.py clone: the actor's regression lands each command in its k's range of Table 1 and the
+    critic's large-margin loss makes the greedy k the demonstrated one, on a synthetic rule (fresh networks)."""
+    import jax
+
+    from hybridlane.agents.policy import Policy, build_agent
+
+    clone = _tool("s4_clone")
+    rng = np.random.default_rng(0)
+    cfg = preset("default")
+    agent = build_agent(cfg)
+    fresh = agent.init(jax.random.key(0))
+    policy = Policy(cfg, fresh.actor, fresh.critic, scenario=4, agent=agent)
+    obs = policy.agent.obs_scale * rng.normal(size=(2000, 24)).astype(np.float32)
+    rule = np.asarray(obs[:, 1] / policy.agent.obs_scale[1])  # a standardised feature decides
+    k = np.where(rule > 0.3, 2, 1).astype(np.int32)
+    a = np.stack([np.where(k == 2, 0.2, 0.0), 0.8 * np.tanh(rule)], 1).astype(np.float32)  # (a_x, a_y), m/s^2
+    demos = {"obs": obs, "k": k, "a": a, "step": np.arange(len(k)), "episode": np.zeros(len(k), int)}
+    before = policy.act_batch(obs)
+    policy = clone.clone(policy, [demos], [], steps=1500, lr=1e-3, margin=0.05, drop_last_s=0.0, keep_tiers=(),
+                         seed=0, log=None)
+    k_got, a_got = policy.act_batch(obs)
+    assert (before[0] == k).mean() < 0.8 and (k_got == k).mean() > 0.95
+    assert np.sqrt(np.mean((a_got[:, 1] - a[:, 1]) ** 2)) < 0.1  # a_y, against a spread of 0.5
+    assert np.abs(a_got[k_got == 2, 0] - 0.2).mean() < 0.05  # a_x inside k = 2's range (0.01, 0.3]
 
 
 def test_s4_plan_rank_weights_solves_the_margin_lp_by_hand():

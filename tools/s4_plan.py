@@ -83,64 +83,100 @@ def lateral_plan(x0: float, width: float, tc: float, duration: float, n_steps: i
     return acc, x, vx
 
 
-def plan_episode(args) -> tuple[float, float, float, np.ndarray, np.ndarray] | None:
-    """The best (cost, t_c, T, a_y per decision, a_x per physics step) over the grid, or None if none is feasible."""
-    table_arrays, cfg, cap = args
-    X, Y, VX, VY = table_arrays
+def horizon_maps(n: int, cfg: Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For n physics steps and one command per decision step u [m]: ``hold`` [n, m] (a = hold @ u), and
+    the maps [n + 1, m] from u to v_k - v_0 and to y_k - y_0 - v_0 t_k (Eq. 3-4)."""
     dt, ds = cfg.dynamics.dt, cfg.dynamics.decision_steps
-    rc, road = cfg.reward, cfg.road
-    n = Y.shape[0] - 1
     m = -(-n // ds)
-    t = np.arange(n + 1) * dt
     hold = np.kron(np.eye(m), np.ones((ds, 1)))[:n]  # a_k = u_(k // ds)
     lv = np.vstack([np.zeros((1, n)), dt * np.tril(np.ones((n, n)))])  # v_k - v_0 over a_0..a_(n-1)
     ly = np.vstack([np.zeros((1, n)), np.tril(np.ones((n, n)))]) @ (lv[:-1] * dt + 0.5 * dt * dt * np.eye(n))
-    vu, yu = lv @ hold, ly @ hold
-    v0, y0, x0 = VY[0, 0], Y[0, 0], X[0, 0]
+    return hold, lv @ hold, ly @ hold
+
+
+def longitudinal_constraints(traffic, x: np.ndarray, vx: np.ndarray, settled: np.ndarray, cfg: Config, cap: float,
+                             band: tuple[float, float] | None = GAP_BAND, passes_v2: bool = True,
+                             crossing: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The programme's constraints ``a_mat @ u + b_vec >= 0`` from the first row of ``traffic`` (X, Y, VX, VY
+    [n + 1, N], the ego's column 0 giving its start) over the rest, the ego's lateral path ``x``, ``vx``
+    [n + 1] and the settled steps ``settled`` [n + 1]. ``band`` (times tau; None: no time-gap constraint),
+    ``passes_v2`` (V2 is passed, else it stays ahead) and ``crossing`` (the step whose ego must be a body
+    length ahead of V2; None: none). Returns (a_mat, b_vec, hold)."""
+    X, Y, VX, VY = traffic
+    rc, road = cfg.reward, cfg.road
+    n = Y.shape[0] - 1
+    t = np.arange(n + 1) * cfg.dynamics.dt
+    hold, vu, yu = horizon_maps(n, cfg)
+    v0, y0 = VY[0, 0], Y[0, 0]
     vb, yb = np.full_like(t, v0), y0 + v0 * t
+    rows, rhs = [], []
+
+    def need(a, b, mask):  # a @ u + b >= 0 where mask
+        rows.append(a[mask])
+        rhs.append(b[mask])
+
+    if band is not None:
+        gap_to = Y[:, LEADER] - rc.standstill_distance
+        lo, hi = band[0] * rc.tau, band[1] * rc.tau
+        need(-(yu + lo * vu), gap_to - yb - lo * vb, settled)  # (dy - d_s) >= lo v
+        need(yu + hi * vu, yb + hi * vb - gap_to, settled)  # (dy - d_s) <= hi v
+    for j in range(1, Y.shape[1]):
+        adx = np.abs(x - X[:, j])
+        lon_band, overlap = adx < rc.delta_1, adx < road.vehicle_width
+        closing_x = -np.sign(x - X[:, j]) * (vx - VX[:, j])
+        lat_hot = (closing_x > cap * np.maximum(adx, 1e-9)) & (adx >= road.vehicle_width)
+        if j == V2 and passes_v2:  # the ego passes V2 first: ahead of it wherever they interact
+            need(cap * yu + vu, cap * (yb - Y[:, j]) + vb - VY[:, j], lon_band)  # v_j - v <= cap (y - y_j)
+            need(yu, yb - Y[:, j] - road.vehicle_length, overlap)
+            need(yu, yb - Y[:, j] - rc.delta_2 - EDGE, lat_hot)
+        else:  # V1, V3, V4 (and an unpassed V2) stay ahead
+            need(-(cap * yu + vu), cap * (Y[:, j] - yb) - vb + VY[:, j], lon_band)
+            need(-yu, Y[:, j] - yb - road.vehicle_length, overlap)
+            need(-yu, Y[:, j] - yb - rc.delta_2 - EDGE, lat_hot)
+    if crossing is not None:
+        need(yu[crossing : crossing + 1], np.atleast_1d(yb[crossing] - Y[crossing, V2] - road.vehicle_length - 0.5),
+             np.ones(1, bool))
+    return np.vstack(rows), np.concatenate(rhs), hold
+
+
+def solve_longitudinal(a_mat: np.ndarray, b_vec: np.ndarray, hold: np.ndarray, lat_cost: float, cfg: Config,
+                       warm: np.ndarray | None = None, tracking: tuple[np.ndarray, np.ndarray, float] | None = None):
+    """min (sum (hold @ u)^2 + lat_cost) / n [+ w mean (G u + g)^2] s.t. a_mat @ u + b_vec >= 0, |u| <= Table 1's
+    bound; ``tracking`` = (G, g, w) adds the soft term. Returns (cost, u), or None when infeasible (an LP
+    feasibility check first: HiGHS is much faster than SLSQP at saying no)."""
+    n, m = hold.shape
+    limit = cfg.dynamics.longitudinal_accel_bound
+    if len(b_vec) and linprog(np.zeros(m), A_ub=-a_mat, b_ub=b_vec, bounds=(-limit, limit), method="highs").status != 0:
+        return None
+    g_mat, g_vec, w = tracking if tracking is not None else (np.zeros((0, m)), np.zeros(0), 0.0)
+    ns = max(len(g_vec), 1)
+    res = minimize(lambda u: (np.sum((hold @ u) ** 2) + lat_cost) / n + w * np.sum((g_mat @ u + g_vec) ** 2) / ns,
+                   np.zeros(m) if warm is None else warm,
+                   jac=lambda u: 2 * hold.T @ (hold @ u) / n + 2 * w * g_mat.T @ (g_mat @ u + g_vec) / ns,
+                   method="SLSQP", bounds=[(-limit, limit)] * m,
+                   constraints=[{"type": "ineq", "fun": lambda u: a_mat @ u + b_vec, "jac": lambda u: a_mat}],
+                   options={"maxiter": 400, "ftol": 1e-10})
+    if not res.success or (len(b_vec) and (a_mat @ res.x + b_vec).min() <= -1e-6):
+        return None
+    return float(res.fun), res.x.copy()
+
+
+def plan_episode(args) -> tuple[float, float, float, np.ndarray, np.ndarray] | None:
+    """The best (cost, t_c, T, a_y per decision, a_x per physics step) over the grid, or None if none is feasible."""
+    table_arrays, cfg, cap = args
+    X = table_arrays[0]
+    n = X.shape[0] - 1
+    t = np.arange(n + 1) * cfg.dynamics.dt
     settled = t >= t[-1] - SETTLED_S
-    gap_to = Y[:, LEADER] - rc.standstill_distance
-    lo, hi = GAP_BAND[0] * rc.tau, GAP_BAND[1] * rc.tau
     best = None
     for duration in DURATIONS:
         for tc in np.arange(0.0, CROSS_BY - duration / 2 + 1e-9, START_STEP):
-            ax, x, vx = lateral_plan(x0, road.lane_width, tc, duration, n, cfg)
-            rows, rhs = [], []
-
-            def need(a, b, mask):  # a @ u + b >= 0 where mask
-                rows.append(a[mask])
-                rhs.append(b[mask])
-
-            need(-(yu + lo * vu), gap_to - yb - lo * vb, settled)  # (dy - d_s) >= lo v
-            need(yu + hi * vu, yb + hi * vb - gap_to, settled)  # (dy - d_s) <= hi v
-            for j in range(1, Y.shape[1]):
-                adx = np.abs(x - X[:, j])
-                lon_band, overlap = adx < rc.delta_1, adx < road.vehicle_width
-                closing_x = -np.sign(x - X[:, j]) * (vx - VX[:, j])
-                lat_hot = (closing_x > cap * np.maximum(adx, 1e-9)) & (adx >= road.vehicle_width)
-                if j == V2:  # the ego passes V2 first: ahead of it wherever they interact
-                    need(cap * yu + vu, cap * (yb - Y[:, j]) + vb - VY[:, j], lon_band)  # v_j - v <= cap (y - y_j)
-                    need(yu, yb - Y[:, j] - road.vehicle_length, overlap)
-                    need(yu, yb - Y[:, j] - rc.delta_2 - EDGE, lat_hot)
-                else:  # V1, V3, V4 stay ahead
-                    need(-(cap * yu + vu), cap * (Y[:, j] - yb) - vb + VY[:, j], lon_band)
-                    need(-yu, Y[:, j] - yb - road.vehicle_length, overlap)
-                    need(-yu, Y[:, j] - yb - rc.delta_2 - EDGE, lat_hot)
-            crossing = int(np.argmax(x >= road.lane_width))
-            need(yu[crossing : crossing + 1], np.atleast_1d(yb[crossing] - Y[crossing, V2] - road.vehicle_length - 0.5),
-                 np.ones(1, bool))
-            a_mat, b_vec = np.vstack(rows), np.concatenate(rhs)
-            limit = cfg.dynamics.longitudinal_accel_bound
-            if linprog(np.zeros(m), A_ub=-a_mat, b_ub=b_vec, bounds=(-limit, limit), method="highs").status != 0:
-                continue  # no command meets the constraints for this lateral move
-            lat_cost = float(ax @ ax)
-            res = minimize(lambda u: (np.sum((hold @ u) ** 2) + lat_cost) / n, np.zeros(m),
-                           jac=lambda u: 2 * hold.T @ (hold @ u) / n, method="SLSQP",
-                           bounds=[(-limit, limit)] * m,
-                           constraints=[{"type": "ineq", "fun": lambda u: a_mat @ u + b_vec, "jac": lambda u: a_mat}],
-                           options={"maxiter": 400, "ftol": 1e-10})
-            if res.success and (a_mat @ res.x + b_vec).min() > -1e-6 and (best is None or res.fun < best[0]):
-                best = (float(res.fun), float(tc), float(duration), res.x.copy(), ax)
+            ax, x, vx = lateral_plan(X[0, 0], cfg.road.lane_width, tc, duration, n, cfg)
+            crossing = int(np.argmax(x >= cfg.road.lane_width))
+            a_mat, b_vec, hold = longitudinal_constraints(table_arrays, x, vx, settled, cfg, cap, crossing=crossing)
+            found = solve_longitudinal(a_mat, b_vec, hold, float(ax @ ax), cfg)
+            if found is not None and (best is None or found[0] < best[0]):
+                best = (found[0], float(tc), float(duration), found[1], ax)
     return best
 
 
