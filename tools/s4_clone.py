@@ -95,7 +95,8 @@ def demonstrations(cfg: Config, episodes: int, seed: int, cap: float, jobs: int)
 
 
 def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: float,
-                  warm: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
+                  warm: np.ndarray | None = None, margins: tuple[float, float] = (0.0, 0.0)
+                  ) -> tuple[np.ndarray | None, int]:
     """The programme from physics step ``s0`` of an episode's ``traffic`` (X, Y, VX, VY [n + 1, N]; the ego's
     realised lateral path is kept): its commands from there and the tier that was feasible."""
     X, Y = traffic[0], traffic[1]
@@ -111,7 +112,8 @@ def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: 
     tiers = ((cap, gap_band), (1.5 * cap, gap_band), (3 * cap, gap_band), (cap, None))
     for tier, (c, bnd) in enumerate(tiers):
         a_mat, b_vec, hold = s4_plan.longitudinal_constraints(tail, tail[0][:, 0], tail[2][:, 0], settled, cfg, c,
-                                                              band=bnd, passes_v2=passes_v2, crossing=crossing)
+                                                              band=bnd, passes_v2=passes_v2, crossing=crossing,
+                                                              margins=margins)
         tracking = None
         if bnd is None and soft > 0:  # tau v - (d - d_s) = -(G u + g) on the settled steps
             _, vu, yu = s4_plan.horizon_maps(hold.shape[0], cfg)
@@ -129,12 +131,12 @@ def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: 
 
 def relabel_episode(args) -> list[tuple[int, float, int]]:
     """(decision step, a_y label, tier) at every ``every``-th decision step of one rolled-out episode."""
-    traffic, cfg, cap, band, soft, every = args
+    traffic, cfg, cap, band, soft, every, margins = args
     ds = cfg.dynamics.decision_steps
     steps = -(-(traffic[0].shape[0] - 1) // ds)
     labels, warm = [], None
     for i in range(0, steps, every):
-        u, tier = relabel_state(traffic, i * ds, cfg, cap, band, soft, warm)
+        u, tier = relabel_state(traffic, i * ds, cfg, cap, band, soft, warm, margins)
         if u is not None:
             labels.append((i, float(u[0]), tier))
             warm = u[every:] if len(u) > every else None
@@ -142,12 +144,12 @@ def relabel_episode(args) -> list[tuple[int, float, int]]:
 
 
 def relabels(policy, cfg: Config, episodes: int, seed: int, cap: float, band: float, soft: float, every: int,
-             jobs: int) -> dict[str, np.ndarray]:
+             jobs: int, margins: tuple[float, float] = (0.0, 0.0)) -> dict[str, np.ndarray]:
     recorder = Recorder(policy)
     seeds = episode_seeds(seed, episodes)[1:]
     tables = record_batch(policy.config, SCENARIO, recorder, seeds, [True] * episodes)
     rows = recorder.per_episode(tables)
-    work = [(traffic_arrays(tb), cfg, cap, band, soft, every) for tb in tables]
+    work = [(traffic_arrays(tb), cfg, cap, band, soft, every, margins) for tb in tables]
     with ProcessPoolExecutor(jobs) as pool:
         labelled = list(pool.map(relabel_episode, work))
     obs = [rows[j][0][i] for j, labels in enumerate(labelled) for i, _, _ in labels]
@@ -236,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="tier 0-2's time-gap band, +- this share of tau (default the plans')")
     r.add_argument("--soft", type=float, default=0.1, help="tier 3's time-gap tracking weight, per m^2 (default 0.1)")
     r.add_argument("--every", type=int, default=2, help="label every N-th decision step (default 2)")
+    r.add_argument("--margins", type=float, nargs=2, default=(0.0, 0.0), metavar=("D1", "D2"),
+                   help="widen Eq. 30's delta_1 and delta_2 cases by these (m) in the labels (default 0 0)")
     c.add_argument("--demos", nargs="+", required=True, help="files from 'demos'")
     c.add_argument("--relabels", nargs="*", default=[], help="files from 'relabel'")
     c.add_argument("--start", default="pretrained:s4", help="the policy the fit starts from (default pretrained:s4)")
@@ -261,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "relabel":
         data = relabels(load_policy(args.policy), cfg, args.episodes, args.seed, args.cap, args.band, args.soft,
-                        args.every, args.jobs)
+                        args.every, args.jobs, tuple(args.margins))
         np.savez(args.out, **data)
         print(f"{args.out}: {len(data['a_y'])} labels, tiers {np.bincount(data['tier'], minlength=5).tolist()}, "
               f"{time.time() - t0:.0f} s")

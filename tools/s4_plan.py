@@ -96,12 +96,16 @@ def horizon_maps(n: int, cfg: Config) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 def longitudinal_constraints(traffic, x: np.ndarray, vx: np.ndarray, settled: np.ndarray, cfg: Config, cap: float,
                              band: tuple[float, float] | None = GAP_BAND, passes_v2: bool = True,
-                             crossing: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                             crossing: int | None = None, margins: tuple[float, float] = (0.0, 0.0),
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The programme's constraints ``a_mat @ u + b_vec >= 0`` from the first row of ``traffic`` (X, Y, VX, VY
     [n + 1, N], the ego's column 0 giving its start) over the rest, the ego's lateral path ``x``, ``vx``
     [n + 1] and the settled steps ``settled`` [n + 1]. ``band`` (times tau; None: no time-gap constraint),
     ``passes_v2`` (V2 is passed, else it stays ahead) and ``crossing`` (the step whose ego must be a body
-    length ahead of V2; None: none). Returns (a_mat, b_vec, hold)."""
+    length ahead of V2; None: none). ``margins`` (m) widen Eq. 30's cases: the longitudinal one counts to
+    delta_1 + margins[0], the lateral one is kept beyond delta_2 + margins[1] (as the refine stages'
+    ``reward.inverse_ttc_delta_*_margin``), so that a controller a little off the plan meets no edge.
+    Returns (a_mat, b_vec, hold)."""
     X, Y, VX, VY = traffic
     rc, road = cfg.reward, cfg.road
     n = Y.shape[0] - 1
@@ -122,17 +126,17 @@ def longitudinal_constraints(traffic, x: np.ndarray, vx: np.ndarray, settled: np
         need(yu + hi * vu, yb + hi * vb - gap_to, settled)  # (dy - d_s) <= hi v
     for j in range(1, Y.shape[1]):
         adx = np.abs(x - X[:, j])
-        lon_band, overlap = adx < rc.delta_1, adx < road.vehicle_width
+        lon_band, overlap = adx < rc.delta_1 + margins[0], adx < road.vehicle_width
         closing_x = -np.sign(x - X[:, j]) * (vx - VX[:, j])
         lat_hot = (closing_x > cap * np.maximum(adx, 1e-9)) & (adx >= road.vehicle_width)
         if j == V2 and passes_v2:  # the ego passes V2 first: ahead of it wherever they interact
             need(cap * yu + vu, cap * (yb - Y[:, j]) + vb - VY[:, j], lon_band)  # v_j - v <= cap (y - y_j)
             need(yu, yb - Y[:, j] - road.vehicle_length, overlap)
-            need(yu, yb - Y[:, j] - rc.delta_2 - EDGE, lat_hot)
+            need(yu, yb - Y[:, j] - rc.delta_2 - margins[1] - EDGE, lat_hot)
         else:  # V1, V3, V4 (and an unpassed V2) stay ahead
             need(-(cap * yu + vu), cap * (Y[:, j] - yb) - vb + VY[:, j], lon_band)
             need(-yu, Y[:, j] - yb - road.vehicle_length, overlap)
-            need(-yu, Y[:, j] - yb - rc.delta_2 - EDGE, lat_hot)
+            need(-yu, Y[:, j] - yb - rc.delta_2 - margins[1] - EDGE, lat_hot)
     if crossing is not None:
         need(yu[crossing : crossing + 1], np.atleast_1d(yb[crossing] - Y[crossing, V2] - road.vehicle_length - 0.5),
              np.ones(1, bool))
