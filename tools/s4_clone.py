@@ -31,6 +31,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -110,18 +111,15 @@ def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: 
     crossing = cross - s0 if passes_v2 and cross > s0 else None
     gap_band = (1 - band, 1 + band)
     tiers = ((cap, gap_band), (1.5 * cap, gap_band), (3 * cap, gap_band), (cap, None))
+    maps = s4_plan.horizon_maps(tail[0].shape[0] - 1, cfg)  # shared by the tiers
     for tier, (c, bnd) in enumerate(tiers):
         a_mat, b_vec, hold = s4_plan.longitudinal_constraints(tail, tail[0][:, 0], tail[2][:, 0], settled, cfg, c,
                                                               band=bnd, passes_v2=passes_v2, crossing=crossing,
-                                                              margins=margins)
+                                                              margins=margins, maps=maps)
         tracking = None
-        if bnd is None and soft > 0:  # tau v - (d - d_s) = -(G u + g) on the settled steps
-            _, vu, yu = s4_plan.horizon_maps(hold.shape[0], cfg)
-            tt = np.arange(hold.shape[0] + 1) * cfg.dynamics.dt
-            v0, y0 = tail[3][0, 0], tail[1][0, 0]
-            gap_to = tail[1][:, s4_plan.LEADER] - cfg.reward.standstill_distance
-            tau = cfg.reward.tau
-            tracking = ((yu + tau * vu)[settled], (y0 + v0 * tt + tau * v0 - gap_to)[settled], soft)
+        if bnd is None and soft > 0:  # tau v - (d - d_s) on the settled steps, squared
+            g_mat, g_vec = s4_plan.time_gap_rows(tail, maps, cfg, 1.0)
+            tracking = (g_mat[settled], g_vec[settled], soft)
         start = warm if warm is not None and len(warm) == hold.shape[1] else None
         found = s4_plan.solve_longitudinal(a_mat, b_vec, hold, 0.0, cfg, warm=start, tracking=tracking)
         if found is not None:
@@ -178,7 +176,9 @@ def clone(policy, demos: list[dict], relabelled: list[dict], steps: int, lr: flo
             left = (np.array([length[e] for e in d["episode"]]) - d["step"]) * policy.config.dynamics.dt \
                 * policy.config.dynamics.decision_steps
             m[left < drop_last_s, :, 1] = 0.0
-        obs.append(d["obs"]), k.append(d["k"]), mask.append(m)
+        obs.append(d["obs"])
+        k.append(d["k"])
+        mask.append(m)
         u.append(2 * (d["a"][:, None, :] - low) / (high - low) - 1)
     for r in relabelled:
         keep = np.isin(r["tier"], keep_tiers)
@@ -187,7 +187,9 @@ def clone(policy, demos: list[dict], relabelled: list[dict], steps: int, lr: flo
         m[:, :, 1] = 1.0
         a = np.zeros((n, 3, 2), np.float32)
         a[:, :, 1] = r["a_y"][keep, None]
-        obs.append(r["obs"][keep]), k.append(np.full(n, UNLABELLED, np.int32)), mask.append(m)
+        obs.append(r["obs"][keep])
+        k.append(np.full(n, UNLABELLED, np.int32))
+        mask.append(m)
         u.append(2 * (a - low) / (high - low) - 1)
     obs, k, mask = np.concatenate(obs).astype(np.float32), np.concatenate(k), np.concatenate(mask)
     u = np.clip(np.concatenate(u), -0.995, 0.995).astype(np.float32)  # tanh's range, open
@@ -273,8 +275,8 @@ def main(argv: list[str] | None = None) -> int:
     policy = clone(load_policy(args.start), [dict(np.load(f)) for f in args.demos],
                    [dict(np.load(f)) for f in args.relabels], args.steps, args.lr, args.margin, args.drop_last,
                    tuple(int(t) for t in args.keep_tiers.split(",")), args.seed)
-    state = type("Networks", (), {"actor": policy.actor_params, "critic": policy.critic_params})
-    write_msgpack(Path(args.out), POLICY_FORMAT, policy_payload(policy.config, state, SCENARIO, 0))
+    networks = SimpleNamespace(actor=policy.actor_params, critic=policy.critic_params)  # what policy_payload reads
+    write_msgpack(Path(args.out), POLICY_FORMAT, policy_payload(policy.config, networks, SCENARIO, 0))
     print(f"{args.out}: cloned from {args.start} in {time.time() - t0:.0f} s")
     return 0
 

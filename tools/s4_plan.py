@@ -94,9 +94,22 @@ def horizon_maps(n: int, cfg: Config) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return hold, lv @ hold, ly @ hold
 
 
+def time_gap_rows(traffic, maps, cfg: Config, share: float) -> tuple[np.ndarray, np.ndarray]:
+    """(G [n + 1, m], g [n + 1]) with share tau v - (dy - d_s) = G u + g at every step: linear in the commands u
+    (the time gap to V4 is share tau where this is 0)."""
+    _, vu, yu = maps
+    Y, VY = traffic[1], traffic[3]
+    t = np.arange(Y.shape[0]) * cfg.dynamics.dt
+    v0, y0 = VY[0, 0], Y[0, 0]
+    gap_to = Y[:, LEADER] - cfg.reward.standstill_distance
+    target = share * cfg.reward.tau
+    return yu + target * vu, y0 + v0 * t + target * v0 - gap_to
+
+
 def longitudinal_constraints(traffic, x: np.ndarray, vx: np.ndarray, settled: np.ndarray, cfg: Config, cap: float,
                              band: tuple[float, float] | None = GAP_BAND, passes_v2: bool = True,
                              crossing: int | None = None, margins: tuple[float, float] = (0.0, 0.0),
+                             maps: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The programme's constraints ``a_mat @ u + b_vec >= 0`` from the first row of ``traffic`` (X, Y, VX, VY
     [n + 1, N], the ego's column 0 giving its start) over the rest, the ego's lateral path ``x``, ``vx``
@@ -105,12 +118,13 @@ def longitudinal_constraints(traffic, x: np.ndarray, vx: np.ndarray, settled: np
     length ahead of V2; None: none). ``margins`` (m) widen Eq. 30's cases: the longitudinal one counts to
     delta_1 + margins[0], the lateral one is kept beyond delta_2 + margins[1] (as the refine stages'
     ``reward.inverse_ttc_delta_*_margin``), so that a controller a little off the plan meets no edge.
-    Returns (a_mat, b_vec, hold)."""
+    ``maps``: ``horizon_maps`` for this n, if already made (they depend on n alone). Returns (a_mat, b_vec, hold)."""
     X, Y, VX, VY = traffic
     rc, road = cfg.reward, cfg.road
     n = Y.shape[0] - 1
     t = np.arange(n + 1) * cfg.dynamics.dt
-    hold, vu, yu = horizon_maps(n, cfg)
+    maps = horizon_maps(n, cfg) if maps is None else maps
+    hold, vu, yu = maps
     v0, y0 = VY[0, 0], Y[0, 0]
     vb, yb = np.full_like(t, v0), y0 + v0 * t
     rows, rhs = [], []
@@ -120,10 +134,10 @@ def longitudinal_constraints(traffic, x: np.ndarray, vx: np.ndarray, settled: np
         rhs.append(b[mask])
 
     if band is not None:
-        gap_to = Y[:, LEADER] - rc.standstill_distance
-        lo, hi = band[0] * rc.tau, band[1] * rc.tau
-        need(-(yu + lo * vu), gap_to - yb - lo * vb, settled)  # (dy - d_s) >= lo v
-        need(yu + hi * vu, yb + hi * vb - gap_to, settled)  # (dy - d_s) <= hi v
+        g_lo, g0_lo = time_gap_rows(traffic, maps, cfg, band[0])
+        g_hi, g0_hi = time_gap_rows(traffic, maps, cfg, band[1])
+        need(-g_lo, -g0_lo, settled)  # (dy - d_s) >= lo tau v
+        need(g_hi, g0_hi, settled)  # (dy - d_s) <= hi tau v
     for j in range(1, Y.shape[1]):
         adx = np.abs(x - X[:, j])
         lon_band, overlap = adx < rc.delta_1 + margins[0], adx < road.vehicle_width
@@ -172,12 +186,14 @@ def plan_episode(args) -> tuple[float, float, float, np.ndarray, np.ndarray] | N
     n = X.shape[0] - 1
     t = np.arange(n + 1) * cfg.dynamics.dt
     settled = t >= t[-1] - SETTLED_S
+    maps = horizon_maps(n, cfg)  # the same for every lateral move
     best = None
     for duration in DURATIONS:
         for tc in np.arange(0.0, CROSS_BY - duration / 2 + 1e-9, START_STEP):
             ax, x, vx = lateral_plan(X[0, 0], cfg.road.lane_width, tc, duration, n, cfg)
             crossing = int(np.argmax(x >= cfg.road.lane_width))
-            a_mat, b_vec, hold = longitudinal_constraints(table_arrays, x, vx, settled, cfg, cap, crossing=crossing)
+            a_mat, b_vec, hold = longitudinal_constraints(table_arrays, x, vx, settled, cfg, cap, crossing=crossing,
+                                                          maps=maps)
             found = solve_longitudinal(a_mat, b_vec, hold, float(ax @ ax), cfg)
             if found is not None and (best is None or found[0] < best[0]):
                 best = (found[0], float(tc), float(duration), found[1], ax)
