@@ -93,6 +93,38 @@ def test_s4_clone_relabel_from_a_plans_state_gives_the_rest_of_the_plan(s4_plan_
     assert np.abs(best[3][decision:]).max() > 0.2  # not a trivial (all-zero) tail
 
 
+def test_s4_clone_relabel_tracking_and_settled_window_shape_the_label(s4_plan_replayed):
+    """relabel's ``track`` (the soft term in tier 0 too) brings the labelled settled gap nearer tau v than the
+    plans' band alone does, and ``settled_s`` holds the band over a longer window than criterion 5's."""
+    clone = _tool("s4_clone")
+    plan = clone.s4_plan
+    cfg, table = s4_plan_replayed["cfg"], s4_plan_replayed["table"]
+    traffic = tuple(table.pivot(name) for name in ("x", "y", "vx", "vy"))
+    band = plan.TIME_GAP_TOLERANCE - plan.EDGE
+    s0 = 6 * cfg.dynamics.decision_steps
+    tail = tuple(arr[s0:] for arr in traffic)
+    maps = plan.horizon_maps(tail[0].shape[0] - 1, cfg)
+    t = np.arange(traffic[0].shape[0])[s0:] * cfg.dynamics.dt
+    cap = s4_plan_replayed["cap"]
+
+    def deviation(u, window_s):  # tau v - (d - d_s) [m] over the last window_s seconds, under the label u
+        g_mat, g_vec = plan.time_gap_rows(tail, maps, cfg, 1.0)
+        return (g_mat @ u + g_vec)[t >= t[-1] - window_s]
+
+    plain, tier = clone.relabel_state(traffic, s0, cfg, cap, band, soft=0.0)
+    tracked, tier_tracked = clone.relabel_state(traffic, s0, cfg, cap, band, soft=0.0, track=0.05)
+    assert tier == tier_tracked == 0
+    settled = plan.SETTLED_S
+    assert np.mean(deviation(tracked, settled) ** 2) < 0.5 * np.mean(deviation(plain, settled) ** 2)
+    longer, tier_longer = clone.relabel_state(traffic, s0, cfg, cap, band, soft=0.0, settled_s=settled + 5)
+    assert tier_longer == 0
+    v = tail[3][0, 0] + maps[1] @ longer  # the ego's speed under the label (Eq. 3)
+    gap = deviation(longer, settled + 5)
+    tau_v = cfg.reward.tau * v[t >= t[-1] - settled - 5]
+    assert np.all(np.abs(gap) <= band * tau_v + 1e-6)  # within the band over the longer window
+    assert np.any(np.abs(deviation(plain, settled + 5)) > band * tau_v)  # which the plain label is not
+
+
 def test_s4_clone_fits_demonstrated_commands_and_lane_decisions():
     """tools/s4_clone.py clone: the actor's regression lands each command in its k's range of Table 1 and the
     critic's large-margin loss makes the greedy k the demonstrated one, on a synthetic rule (fresh networks)."""

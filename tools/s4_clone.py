@@ -22,6 +22,9 @@ of the section), which the state does not show.
   the policy's own lateral path. Tiers, kept in the file: 0 the plans' constraints (time-gap band ``--band``
   x tau), 1 and 2 the inverse-TTC cap x 1.5 and x 3, 3 the cap with no band and instead the soft term
   ``--soft`` x mean (d - d_s - tau v)^2 over the settled steps (the band is out of reach from there), 4 none.
+  ``--track W`` adds that soft term to tiers 0-2 as well (labels that aim at tau, not at the band's edge), and
+  ``--settled S`` makes the labels' settled window the last S seconds instead of criterion 5's 15, so that a
+  policy that cannot see the episode's end learns to settle a little earlier.
 """
 
 from __future__ import annotations
@@ -96,14 +99,16 @@ def demonstrations(cfg: Config, episodes: int, seed: int, cap: float, jobs: int)
 
 
 def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: float,
-                  warm: np.ndarray | None = None, margins: tuple[float, float] = (0.0, 0.0)
-                  ) -> tuple[np.ndarray | None, int]:
+                  warm: np.ndarray | None = None, margins: tuple[float, float] = (0.0, 0.0),
+                  track: float = 0.0, settled_s: float = SETTLED_S) -> tuple[np.ndarray | None, int]:
     """The programme from physics step ``s0`` of an episode's ``traffic`` (X, Y, VX, VY [n + 1, N]; the ego's
-    realised lateral path is kept): its commands from there and the tier that was feasible."""
+    realised lateral path is kept): its commands from there and the tier that was feasible. ``track`` adds
+    the soft term to tiers 0-2 as well (labels that aim at tau inside the band), and ``settled_s`` is the
+    labels' settled window (s; criterion 5 judges the last SETTLED_S)."""
     X, Y = traffic[0], traffic[1]
     lane_width = cfg.road.lane_width
     t = np.arange(X.shape[0]) * cfg.dynamics.dt
-    settled = (t >= t[-1] - SETTLED_S)[s0:]
+    settled = (t >= t[-1] - settled_s)[s0:]
     tail = tuple(arr[s0:] for arr in traffic)
     crossed = np.flatnonzero(X[:, 0] >= lane_width)
     cross = int(crossed[0]) if crossed.size else None
@@ -116,10 +121,10 @@ def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: 
         a_mat, b_vec, hold = s4_plan.longitudinal_constraints(tail, tail[0][:, 0], tail[2][:, 0], settled, cfg, c,
                                                               band=bnd, passes_v2=passes_v2, crossing=crossing,
                                                               margins=margins, maps=maps)
-        tracking = None
-        if bnd is None and soft > 0:  # tau v - (d - d_s) on the settled steps, squared
+        weight, tracking = (soft if bnd is None else track), None
+        if weight > 0:  # tau v - (d - d_s) on the settled steps, squared
             g_mat, g_vec = s4_plan.time_gap_rows(tail, maps, cfg, 1.0)
-            tracking = (g_mat[settled], g_vec[settled], soft)
+            tracking = (g_mat[settled], g_vec[settled], weight)
         start = warm if warm is not None and len(warm) == hold.shape[1] else None
         found = s4_plan.solve_longitudinal(a_mat, b_vec, hold, 0.0, cfg, warm=start, tracking=tracking)
         if found is not None:
@@ -129,12 +134,12 @@ def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: 
 
 def relabel_episode(args) -> list[tuple[int, float, int]]:
     """(decision step, a_y label, tier) at every ``every``-th decision step of one rolled-out episode."""
-    traffic, cfg, cap, band, soft, every, margins = args
+    traffic, cfg, cap, band, soft, every, margins, track, settled_s = args
     ds = cfg.dynamics.decision_steps
     steps = -(-(traffic[0].shape[0] - 1) // ds)
     labels, warm = [], None
     for i in range(0, steps, every):
-        u, tier = relabel_state(traffic, i * ds, cfg, cap, band, soft, warm, margins)
+        u, tier = relabel_state(traffic, i * ds, cfg, cap, band, soft, warm, margins, track, settled_s)
         if u is not None:
             labels.append((i, float(u[0]), tier))
             warm = u[every:] if len(u) > every else None
@@ -142,12 +147,13 @@ def relabel_episode(args) -> list[tuple[int, float, int]]:
 
 
 def relabels(policy, cfg: Config, episodes: int, seed: int, cap: float, band: float, soft: float, every: int,
-             jobs: int, margins: tuple[float, float] = (0.0, 0.0)) -> dict[str, np.ndarray]:
+             jobs: int, margins: tuple[float, float] = (0.0, 0.0), track: float = 0.0,
+             settled_s: float = SETTLED_S) -> dict[str, np.ndarray]:
     recorder = Recorder(policy)
     seeds = episode_seeds(seed, episodes)[1:]
     tables = record_batch(policy.config, SCENARIO, recorder, seeds, [True] * episodes)
     rows = recorder.per_episode(tables)
-    work = [(traffic_arrays(tb), cfg, cap, band, soft, every, margins) for tb in tables]
+    work = [(traffic_arrays(tb), cfg, cap, band, soft, every, margins, track, settled_s) for tb in tables]
     with ProcessPoolExecutor(jobs) as pool:
         labelled = list(pool.map(relabel_episode, work))
     obs = [rows[j][0][i] for j, labels in enumerate(labelled) for i, _, _ in labels]
@@ -239,6 +245,10 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--band", type=float, default=s4_plan.TIME_GAP_TOLERANCE - s4_plan.EDGE,
                    help="tier 0-2's time-gap band, +- this share of tau (default the plans')")
     r.add_argument("--soft", type=float, default=0.1, help="tier 3's time-gap tracking weight, per m^2 (default 0.1)")
+    r.add_argument("--track", type=float, default=0.0,
+                   help="the soft term's weight in tiers 0-2 too, per m^2 (default 0: none)")
+    r.add_argument("--settled", type=float, default=SETTLED_S,
+                   help=f"the labels' settled window, s (default {SETTLED_S:g}, criterion 5's)")
     r.add_argument("--every", type=int, default=2, help="label every N-th decision step (default 2)")
     r.add_argument("--margins", type=float, nargs=2, default=(0.0, 0.0), metavar=("D1", "D2"),
                    help="widen Eq. 30's delta_1 and delta_2 cases by these (m) in the labels (default 0 0)")
@@ -267,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "relabel":
         data = relabels(load_policy(args.policy), cfg, args.episodes, args.seed, args.cap, args.band, args.soft,
-                        args.every, args.jobs, tuple(args.margins))
+                        args.every, args.jobs, tuple(args.margins), args.track, args.settled)
         np.savez(args.out, **data)
         print(f"{args.out}: {len(data['a_y'])} labels, tiers {np.bincount(data['tier'], minlength=5).tolist()}, "
               f"{time.time() - t0:.0f} s")
