@@ -754,11 +754,8 @@ def _check_reused(cfg: Config, run_dir: Path) -> None:
     cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, algo=stored.agent.algo))  # train sets it
     diff = learning_differences(stored, cfg)
     if diff:
-        first = diff[0]
-        raise UsageError(f"{run_dir} holds a finished run trained with another config at {first} "
-                         f"({to_flat_dict(stored).get(first)!r}, not {to_flat_dict(cfg).get(first)!r}"
-                         f"{f', and {len(diff) - 1} more' if len(diff) > 1 else ''}): "
-                         "choose another --out or move that run away")
+        raise UsageError(f"{run_dir} holds a finished run trained with another config at "
+                         f"{_first_difference(diff, stored, cfg)}: choose another --out or move that run away")
 
 
 def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int | None = None) -> bool:
@@ -934,11 +931,14 @@ def _check_resume(doc: dict, cfg: Config, scenario: int, algo: str, seed: int, p
         raise UsageError(f"{path}: the stored configuration cannot be read ({err})") from None
     diff = learning_differences(stored, cfg)
     if diff:
-        first = diff[0]
-        old, new = to_flat_dict(stored), to_flat_dict(cfg)
-        raise UsageError(f"{path}: the checkpoint's config differs from the requested one at {first} "
-                         f"({old.get(first)!r} vs {new.get(first)!r}"
-                         f"{f', and {len(diff) - 1} more' if len(diff) > 1 else ''})")
+        raise UsageError(f"{path}: the checkpoint's config differs from the requested one at "
+                         f"{_first_difference(diff, stored, cfg)}")
+
+
+def _first_difference(diff: list[str], stored: Config, cfg: Config) -> str:
+    """``field (stored value, not requested value, and N more)`` for a non-empty ``learning_differences``."""
+    first, more = diff[0], f", and {len(diff) - 1} more" if len(diff) > 1 else ""
+    return f"{first} ({to_flat_dict(stored).get(first)!r}, not {to_flat_dict(cfg).get(first)!r}{more})"
 
 
 def learning_differences(stored: Config, cfg: Config) -> list[str]:
