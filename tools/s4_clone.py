@@ -24,7 +24,8 @@ of the section), which the state does not show.
   ``--soft`` x mean (d - d_s - tau v)^2 over the settled steps (the band is out of reach from there), 4 none.
   ``--track W`` adds that soft term to tiers 0-2 as well (labels that aim at tau, not at the band's edge), and
   ``--settled S`` makes the labels' settled window the last S seconds instead of criterion 5's 15, so that a
-  policy that cannot see the episode's end learns to settle a little earlier.
+  policy that cannot see the episode's end learns to settle a little earlier. ``--order 0,3,1,2`` tries tier 3
+  before relaxing the cap (the inverse TTC before the band).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from hybridlane.experiments.record import record_batch  # noqa: E402
 
 SCENARIO = s4_plan.SCENARIO
 UNLABELLED = -1  # k of a relabelled row: a_y only
+TIER_ORDER = (0, 1, 2, 3)  # relabel's tiers, in the order tried (the module's docstring)
 
 
 class Recorder:
@@ -100,11 +102,12 @@ def demonstrations(cfg: Config, episodes: int, seed: int, cap: float, jobs: int)
 
 def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: float,
                   warm: np.ndarray | None = None, margins: tuple[float, float] = (0.0, 0.0),
-                  track: float = 0.0, settled_s: float = SETTLED_S) -> tuple[np.ndarray | None, int]:
+                  track: float = 0.0, settled_s: float = SETTLED_S, order: tuple[int, ...] = TIER_ORDER,
+                  ) -> tuple[np.ndarray | None, int]:
     """The programme from physics step ``s0`` of an episode's ``traffic`` (X, Y, VX, VY [n + 1, N]; the ego's
     realised lateral path is kept): its commands from there and the tier that was feasible. ``track`` adds
     the soft term to tiers 0-2 as well (labels that aim at tau inside the band), and ``settled_s`` is the
-    labels' settled window (s; criterion 5 judges the last SETTLED_S)."""
+    labels' settled window (s; criterion 5 judges the last SETTLED_S). ``order``: the tiers tried, in turn."""
     X, Y = traffic[0], traffic[1]
     lane_width = cfg.road.lane_width
     t = np.arange(X.shape[0]) * cfg.dynamics.dt
@@ -117,7 +120,8 @@ def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: 
     gap_band = (1 - band, 1 + band)
     tiers = ((cap, gap_band), (1.5 * cap, gap_band), (3 * cap, gap_band), (cap, None))
     maps = s4_plan.horizon_maps(tail[0].shape[0] - 1, cfg)  # shared by the tiers
-    for tier, (c, bnd) in enumerate(tiers):
+    for tier in order:
+        c, bnd = tiers[tier]
         a_mat, b_vec, hold = s4_plan.longitudinal_constraints(tail, tail[0][:, 0], tail[2][:, 0], settled, cfg, c,
                                                               band=bnd, passes_v2=passes_v2, crossing=crossing,
                                                               margins=margins, maps=maps)
@@ -134,12 +138,12 @@ def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: 
 
 def relabel_episode(args) -> list[tuple[int, float, int]]:
     """(decision step, a_y label, tier) at every ``every``-th decision step of one rolled-out episode."""
-    traffic, cfg, cap, band, soft, every, margins, track, settled_s = args
+    traffic, cfg, cap, band, soft, every, margins, track, settled_s, order = args
     ds = cfg.dynamics.decision_steps
     steps = -(-(traffic[0].shape[0] - 1) // ds)
     labels, warm = [], None
     for i in range(0, steps, every):
-        u, tier = relabel_state(traffic, i * ds, cfg, cap, band, soft, warm, margins, track, settled_s)
+        u, tier = relabel_state(traffic, i * ds, cfg, cap, band, soft, warm, margins, track, settled_s, order)
         if u is not None:
             labels.append((i, float(u[0]), tier))
             warm = u[every:] if len(u) > every else None
@@ -148,12 +152,12 @@ def relabel_episode(args) -> list[tuple[int, float, int]]:
 
 def relabels(policy, cfg: Config, episodes: int, seed: int, cap: float, band: float, soft: float, every: int,
              jobs: int, margins: tuple[float, float] = (0.0, 0.0), track: float = 0.0,
-             settled_s: float = SETTLED_S) -> dict[str, np.ndarray]:
+             settled_s: float = SETTLED_S, order: tuple[int, ...] = TIER_ORDER) -> dict[str, np.ndarray]:
     recorder = Recorder(policy)
     seeds = episode_seeds(seed, episodes)[1:]
     tables = record_batch(policy.config, SCENARIO, recorder, seeds, [True] * episodes)
     rows = recorder.per_episode(tables)
-    work = [(traffic_arrays(tb), cfg, cap, band, soft, every, margins, track, settled_s) for tb in tables]
+    work = [(traffic_arrays(tb), cfg, cap, band, soft, every, margins, track, settled_s, order) for tb in tables]
     with ProcessPoolExecutor(jobs) as pool:
         labelled = list(pool.map(relabel_episode, work))
     obs = [rows[j][0][i] for j, labels in enumerate(labelled) for i, _, _ in labels]
@@ -249,6 +253,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the soft term's weight in tiers 0-2 too, per m^2 (default 0: none)")
     r.add_argument("--settled", type=float, default=SETTLED_S,
                    help=f"the labels' settled window, s (default {SETTLED_S:g}, criterion 5's)")
+    r.add_argument("--order", default=",".join(map(str, TIER_ORDER)),
+                   help="the tiers tried, in turn (default 0,1,2,3; 0,3,1,2 keeps the cap before the band)")
     r.add_argument("--every", type=int, default=2, help="label every N-th decision step (default 2)")
     r.add_argument("--margins", type=float, nargs=2, default=(0.0, 0.0), metavar=("D1", "D2"),
                    help="widen Eq. 30's delta_1 and delta_2 cases by these (m) in the labels (default 0 0)")
@@ -264,6 +270,13 @@ def main(argv: list[str] | None = None) -> int:
     for p in (d, r, c):
         p.add_argument("--out", required=True, help="the file written (.npz; clone: a policy .msgpack)")
     args = parser.parse_args(argv)
+    if args.command == "relabel":
+        try:
+            args.order = tuple(int(t) for t in args.order.split(","))
+        except ValueError:
+            args.order = ()
+        if not args.order or not set(args.order) <= set(TIER_ORDER):
+            parser.error(f"--order: tiers among {','.join(map(str, TIER_ORDER))}, comma-separated")
     cfg = preset("default")
     t0 = time.time()
     if args.command == "demos":
@@ -277,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "relabel":
         data = relabels(load_policy(args.policy), cfg, args.episodes, args.seed, args.cap, args.band, args.soft,
-                        args.every, args.jobs, tuple(args.margins), args.track, args.settled)
+                        args.every, args.jobs, tuple(args.margins), args.track, args.settled, args.order)
         np.savez(args.out, **data)
         print(f"{args.out}: {len(data['a_y'])} labels, tiers {np.bincount(data['tier'], minlength=5).tolist()}, "
               f"{time.time() - t0:.0f} s")
