@@ -127,7 +127,8 @@ def test_s4_clone_relabel_tracking_and_settled_window_shape_the_label(s4_plan_re
 
 def test_s4_clone_fits_demonstrated_commands_and_lane_decisions():
     """tools/s4_clone.py clone: the actor's regression lands each command in its k's range of Table 1 and the
-    critic's large-margin loss makes the greedy k the demonstrated one, on a synthetic rule (fresh networks)."""
+    critic's large-margin loss makes the greedy k the demonstrated one, on a synthetic rule (fresh networks of
+    another width, ``clone --fresh``, fitted with the cosine decay of ``--decay``)."""
     import jax
 
     from hybridlane.agents.policy import Policy, build_agent
@@ -136,16 +137,19 @@ def test_s4_clone_fits_demonstrated_commands_and_lane_decisions():
     rng = np.random.default_rng(0)
     cfg = preset("default")
     agent = build_agent(cfg)
-    fresh = agent.init(jax.random.key(0))
-    policy = Policy(cfg, fresh.actor, fresh.critic, scenario=4, agent=agent)
+    start = agent.init(jax.random.key(0))
+    policy = clone.fresh_policy(Policy(cfg, start.actor, start.critic, scenario=4, agent=agent),
+                                ["agent.hidden_size=96"], seed=0)
+    assert policy.config.agent.hidden_size == 96 and cfg.agent.hidden_size != 96
+    assert {np.shape(leaf)[-1] for leaf in jax.tree.leaves(policy.actor_params)} >= {96}
     obs = policy.agent.obs_scale * rng.normal(size=(2000, 24)).astype(np.float32)
     rule = np.asarray(obs[:, 1] / policy.agent.obs_scale[1])  # a standardised feature decides
     k = np.where(rule > 0.3, 2, 1).astype(np.int32)
     a = np.stack([np.where(k == 2, 0.2, 0.0), 0.8 * np.tanh(rule)], 1).astype(np.float32)  # (a_x, a_y), m/s^2
     demos = {"obs": obs, "k": k, "a": a, "step": np.arange(len(k)), "episode": np.zeros(len(k), int)}
     before = policy.act_batch(obs)
-    policy = clone.clone(policy, [demos], [], steps=1500, lr=1e-3, margin=0.05, drop_last_s=0.0, keep_tiers=(),
-                         seed=0, log=None)
+    policy = clone.clone(policy, [demos], [], steps=1500, lr=2e-3, margin=0.05, drop_last_s=0.0, keep_tiers=(),
+                         seed=0, log=None, decay=True)
     k_got, a_got = policy.act_batch(obs)
     assert (before[0] == k).mean() < 0.8 and (k_got == k).mean() > 0.95
     assert np.sqrt(np.mean((a_got[:, 1] - a[:, 1]) ** 2)) < 0.1  # a_y, against a spread of 0.5

@@ -17,6 +17,8 @@ of the section), which the state does not show.
   learns the demonstrated k by DQfD's large-margin loss (Hester et al. 2018):
   ``max_k [Q(s, k, x_k(s)) + l(k_E, k)] - Q(s, k_E, x_kE(s))``, l = ``--margin`` off k_E. ``--drop-last S``
   leaves out the demonstrations' a_y in their last S seconds (the plans ride the time-gap band's edges there).
+  ``--fresh agent.hidden_size=256 ...`` fits new networks of the start's config so changed instead, and
+  ``--decay`` lowers the learning rate to 0 along a cosine.
 - ``relabel`` (DAgger, Ross et al. 2011): roll the policy out on training starts and label a_y at every
   ``--every``-th visited decision step with the first command of the programme solved from that state, along
   the policy's own lateral path. Tiers, kept in the file: 0 the plans' constraints (time-gap band ``--band``
@@ -42,7 +44,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import s4_plan  # noqa: E402  (tools/ is not a package)
 
-from hybridlane.config import Config, preset  # noqa: E402
+from hybridlane.config import Config, ConfigError, preset  # noqa: E402
 from hybridlane.experiments.criteria import SETTLED_S  # noqa: E402
 from hybridlane.experiments.evaluate import episode_seeds  # noqa: E402
 from hybridlane.experiments.record import record_batch  # noqa: E402
@@ -166,9 +168,25 @@ def relabels(policy, cfg: Config, episodes: int, seed: int, cap: float, band: fl
             "tier": np.array([t for labels in labelled for _, _, t in labels], np.int32)}
 
 
+def fresh_policy(start, overrides: list[str], seed: int):
+    """A policy with ``start``'s config changed by ``overrides`` (``agent.hidden_size=256``, ...) and new
+    networks drawn from ``seed``: a fit that need not keep the start's architecture."""
+    import jax
+
+    from hybridlane.agents.policy import Policy, build_agent
+    from hybridlane.config import with_overrides
+
+    cfg = with_overrides(start.config, overrides)
+    agent = build_agent(cfg)
+    networks = agent.init(jax.random.key(seed))
+    return Policy(cfg, networks.actor, networks.critic, scenario=SCENARIO, agent=agent)
+
+
 def clone(policy, demos: list[dict], relabelled: list[dict], steps: int, lr: float, margin: float,
-          drop_last_s: float, keep_tiers: tuple[int, ...], seed: int, batch: int = 256, log=print):
-    """Fit ``policy``'s actor and critic to the demonstrations (and the relabelled a_y); returns the policy."""
+          drop_last_s: float, keep_tiers: tuple[int, ...], seed: int, batch: int = 256, log=print,
+          decay: bool = False):
+    """Fit ``policy``'s actor and critic to the demonstrations (and the relabelled a_y); returns the policy.
+    ``decay``: the learning rate falls to 0 along a cosine over the steps (a finer fit at the end)."""
     import jax
     import jax.numpy as jnp
     import optax
@@ -203,7 +221,7 @@ def clone(policy, demos: list[dict], relabelled: list[dict], steps: int, lr: flo
         u.append(2 * (a - low) / (high - low) - 1)
     obs, k, mask = np.concatenate(obs).astype(np.float32), np.concatenate(k), np.concatenate(mask)
     u = np.clip(np.concatenate(u), -0.995, 0.995).astype(np.float32)  # tanh's range, open
-    tx = optax.adam(lr)
+    tx = optax.adam(optax.cosine_decay_schedule(lr, steps) if decay else lr)
     params = (policy.actor_params, policy.critic_params)
     opt = tx.init(params)
 
@@ -266,7 +284,10 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--margin", type=float, default=0.05, help="the large-margin loss's margin (default 0.05)")
     c.add_argument("--drop-last", type=float, default=0.0, help="seconds at the demonstrations' end without a_y")
     c.add_argument("--keep-tiers", default="0,1,2,3", help="the relabels' tiers used (default 0,1,2,3)")
-    c.add_argument("--seed", type=int, default=0, help="seed of the minibatches (default 0)")
+    c.add_argument("--seed", type=int, default=0, help="seed of the minibatches (and of --fresh networks; default 0)")
+    c.add_argument("--fresh", nargs="*", default=None, metavar="SECTION.FIELD=VALUE",
+                   help="start from new networks of the start's config with these changes (e.g. agent.hidden_size=256)")
+    c.add_argument("--decay", action="store_true", help="cosine decay of the learning rate to 0")
     for p in (d, r, c):
         p.add_argument("--out", required=True, help="the file written (.npz; clone: a policy .msgpack)")
     args = parser.parse_args(argv)
@@ -295,9 +316,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.out}: {len(data['a_y'])} labels, tiers {np.bincount(data['tier'], minlength=5).tolist()}, "
               f"{time.time() - t0:.0f} s")
         return 0
-    policy = clone(load_policy(args.start), [dict(np.load(f)) for f in args.demos],
+    start = load_policy(args.start)
+    if args.fresh is not None:
+        try:
+            start = fresh_policy(start, args.fresh, args.seed)
+        except ConfigError as exc:
+            parser.error(str(exc))
+    policy = clone(start, [dict(np.load(f)) for f in args.demos],
                    [dict(np.load(f)) for f in args.relabels], args.steps, args.lr, args.margin, args.drop_last,
-                   tuple(int(t) for t in args.keep_tiers.split(",")), args.seed)
+                   tuple(int(t) for t in args.keep_tiers.split(",")), args.seed, decay=args.decay)
     networks = SimpleNamespace(actor=policy.actor_params, critic=policy.critic_params)  # what policy_payload reads
     write_msgpack(Path(args.out), POLICY_FORMAT, policy_payload(policy.config, networks, SCENARIO, 0))
     print(f"{args.out}: cloned from {args.start} in {time.time() - t0:.0f} s")
