@@ -156,6 +156,37 @@ def test_s4_clone_fits_demonstrated_commands_and_lane_decisions():
     assert np.abs(a_got[k_got == 2, 0] - 0.2).mean() < 0.05  # a_x inside k = 2's range (0.01, 0.3]
 
 
+def test_s4_clone_anchor_keeps_the_starts_lateral_control_at_relabelled_states():
+    """clone --anchor: fitting relabelled a_y alone moves the actor's a_x and, through it, the greedy k; with
+    the start's own k and a_x fitted at those states as well, both stay where the start had them."""
+    import jax
+
+    from hybridlane.agents.policy import Policy, build_agent
+
+    clone = _tool("s4_clone")
+    cfg = preset("default")
+    agent = build_agent(cfg)
+
+    def start():
+        networks = agent.init(jax.random.key(1))
+        return Policy(cfg, networks.actor, networks.critic, scenario=4, agent=agent)
+
+    rng = np.random.default_rng(0)
+    obs = agent.obs_scale * rng.normal(size=(1000, 24)).astype(np.float32)
+    labels = {"obs": obs, "a_y": (1.5 * np.tanh(obs[:, 1] / agent.obs_scale[1])).astype(np.float32),
+              "tier": np.zeros(len(obs), np.int32)}
+    k0, a0 = start().act_batch(obs)
+    drift = {}
+    for anchor in (False, True):
+        fitted = clone.clone(start(), [], [labels], steps=600, lr=1e-3, margin=0.05, drop_last_s=0.0,
+                             keep_tiers=(0,), seed=0, log=None, anchor=anchor)
+        k, a = fitted.act_batch(obs)
+        assert np.sqrt(np.mean((a[:, 1] - labels["a_y"]) ** 2)) < 0.1  # a_y fitted either way (spread ~1)
+        drift[anchor] = ((k != k0).mean(), np.abs(a[:, 0] - a0[:, 0]).mean())
+    assert drift[False][0] > 0.01 and drift[False][1] > 0.01  # without the anchor the lateral part moves
+    assert drift[True][0] < 0.2 * drift[False][0] and drift[True][1] < 0.2 * drift[False][1]
+
+
 def test_s4_plan_rank_weights_solves_the_margin_lp_by_hand():
     """rank_weights (tools/s4_plan.py --rank-against): the plans' margin over another controller is linear in
     the free weights and the terminal penalty, so on a hand-built case the LP's optimum is at known bounds."""

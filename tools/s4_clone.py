@@ -18,7 +18,8 @@ of the section), which the state does not show.
   ``max_k [Q(s, k, x_k(s)) + l(k_E, k)] - Q(s, k_E, x_kE(s))``, l = ``--margin`` off k_E. ``--drop-last S``
   leaves out the demonstrations' a_y in their last S seconds (the plans ride the time-gap band's edges there).
   ``--fresh agent.hidden_size=256 ...`` fits new networks of the start's config so changed instead, and
-  ``--decay`` lowers the learning rate to 0 along a cosine.
+  ``--decay`` lowers the learning rate to 0 along a cosine. ``--anchor`` also fits, at the relabelled states,
+  the start's own k and a_x there, so that fitting a_y does not move the lateral control.
 - ``relabel`` (DAgger, Ross et al. 2011): roll the policy out on training starts and label a_y at every
   ``--every``-th visited decision step with the first command of the programme solved from that state, along
   the policy's own lateral path. Tiers, kept in the file: 0 the plans' constraints (time-gap band ``--band``
@@ -184,9 +185,10 @@ def fresh_policy(start, overrides: list[str], seed: int):
 
 def clone(policy, demos: list[dict], relabelled: list[dict], steps: int, lr: float, margin: float,
           drop_last_s: float, keep_tiers: tuple[int, ...], seed: int, batch: int = 256, log=print,
-          decay: bool = False):
+          decay: bool = False, anchor: bool = False):
     """Fit ``policy``'s actor and critic to the demonstrations (and the relabelled a_y); returns the policy.
-    ``decay``: the learning rate falls to 0 along a cosine over the steps (a finer fit at the end)."""
+    ``decay``: the learning rate falls to 0 along a cosine over the steps (a finer fit at the end).
+    ``anchor``: at the relabelled states, also fit ``policy``'s own k and a_x there (before the fit)."""
     import jax
     import jax.numpy as jnp
     import optax
@@ -215,8 +217,14 @@ def clone(policy, demos: list[dict], relabelled: list[dict], steps: int, lr: flo
         m[:, :, 1] = 1.0
         a = np.zeros((n, 3, 2), np.float32)
         a[:, :, 1] = r["a_y"][keep, None]
+        k_row = np.full(n, UNLABELLED, np.int32)
+        if anchor:  # the start's own lane decision and a_x there: the fit of a_y leaves the lateral part alone
+            k_row, own = policy.act_batch(r["obs"][keep])
+            k_row = np.asarray(k_row, np.int32)
+            m[np.arange(n), k_row, 0] = 1.0
+            a[np.arange(n), k_row, 0] = own[:, 0]
         obs.append(r["obs"][keep])
-        k.append(np.full(n, UNLABELLED, np.int32))
+        k.append(k_row)
         mask.append(m)
         u.append(2 * (a - low) / (high - low) - 1)
     obs, k, mask = np.concatenate(obs).astype(np.float32), np.concatenate(k), np.concatenate(mask)
@@ -288,6 +296,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--fresh", nargs="*", default=None, metavar="SECTION.FIELD=VALUE",
                    help="start from new networks of the start's config with these changes (e.g. agent.hidden_size=256)")
     c.add_argument("--decay", action="store_true", help="cosine decay of the learning rate to 0")
+    c.add_argument("--anchor", action="store_true",
+                   help="at the relabelled states, fit the start's own k and a_x too (keeps its lateral control)")
     for p in (d, r, c):
         p.add_argument("--out", required=True, help="the file written (.npz; clone: a policy .msgpack)")
     args = parser.parse_args(argv)
@@ -324,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(str(exc))
     policy = clone(start, [dict(np.load(f)) for f in args.demos],
                    [dict(np.load(f)) for f in args.relabels], args.steps, args.lr, args.margin, args.drop_last,
-                   tuple(int(t) for t in args.keep_tiers.split(",")), args.seed, decay=args.decay)
+                   tuple(int(t) for t in args.keep_tiers.split(",")), args.seed, decay=args.decay, anchor=args.anchor)
     networks = SimpleNamespace(actor=policy.actor_params, critic=policy.critic_params)  # what policy_payload reads
     write_msgpack(Path(args.out), POLICY_FORMAT, policy_payload(policy.config, networks, SCENARIO, 0))
     print(f"{args.out}: cloned from {args.start} in {time.time() - t0:.0f} s")
