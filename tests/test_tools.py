@@ -187,6 +187,24 @@ def test_s4_clone_anchor_keeps_the_starts_lateral_control_at_relabelled_states()
     assert drift[True][0] < 0.2 * drift[False][0] and drift[True][1] < 0.2 * drift[False][1]
 
 
+@pytest.mark.parametrize("name, argv", [
+    ("criteria", ["no-such-run", "--scenario", "1"]),
+    ("ittc_peaks", ["no-such-run", "--scenario", "1"]),
+    ("reward_terms", ["--scenario", "1", "no-such-run"]),
+    ("reward_terms", ["--scenario", "1", "mobil-idm", "--set", "reward.no_such_field=1"]),
+    ("s4_clone", ["relabel", "--policy", "no-such-run", "--out", "unwritten.npz"]),
+])
+def test_tools_say_a_bad_policy_or_config_in_one_line(name, argv, capsys, tmp_path, monkeypatch):
+    """As the CLI does (hybridlane.cli.run_tool): exit status 2, one line on stderr, nothing written."""
+    from hybridlane.cli import run_tool
+
+    monkeypatch.chdir(tmp_path)
+    assert run_tool(_tool(name).main, f"{name}.py", argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"{name}.py: error: ") and "\n" not in err and "Traceback" not in err
+    assert not any(tmp_path.iterdir())
+
+
 def test_s4_plan_rank_weights_solves_the_margin_lp_by_hand():
     """rank_weights (tools/s4_plan.py --rank-against): the plans' margin over another controller is linear in
     the free weights and the terminal penalty, so on a hand-built case the LP's optimum is at known bounds."""

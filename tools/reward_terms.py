@@ -47,4 +47,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from hybridlane.cli import run_tool
+
+    sys.exit(run_tool(main, "reward_terms.py"))

@@ -309,4 +309,6 @@ def rank_weights(raw: dict[str, tuple[np.ndarray, float]], weights: np.ndarray) 
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from hybridlane.cli import run_tool
+
+    sys.exit(run_tool(main, "s4_plan.py"))

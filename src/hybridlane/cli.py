@@ -36,6 +36,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def run_tool(main, name: str, argv: list[str] | None = None) -> int:
+    """A script's ``main(argv)`` (tools/), with a bad policy or config said in one line, as the CLI says it."""
+    try:
+        return int(main(argv) or 0)
+    except (ConfigError, UsageError) as err:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
