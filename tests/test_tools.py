@@ -1,6 +1,7 @@
 """The diagnostic scripts under tools/ (ittc_peaks.py, reward_terms.py, s4_plan.py, s4_clone.py) on real episodes."""
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ TOOLS = Path(__file__).resolve().parents[1] / "tools"
 def _tool(name):
     spec = importlib.util.spec_from_file_location(name, TOOLS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # as an import does (dataclasses look their module up there)
     spec.loader.exec_module(module)
     return module
 
@@ -86,8 +88,8 @@ def test_s4_clone_relabel_from_a_plans_state_gives_the_rest_of_the_plan(s4_plan_
     traffic = tuple(table.pivot(name) for name in ("x", "y", "vx", "vy"))
     band = clone.s4_plan.TIME_GAP_TOLERANCE - clone.s4_plan.EDGE
     decision = 6  # 3 s: before the lane change and the crossing
-    u, tier = clone.relabel_state(traffic, decision * cfg.dynamics.decision_steps, cfg, s4_plan_replayed["cap"],
-                                  band, soft=0.0)
+    u, tier = clone.relabel_state(traffic, decision * cfg.dynamics.decision_steps, cfg,
+                                  clone.Labeller(cap=s4_plan_replayed["cap"], band=band, soft=0.0))
     assert tier == 0
     np.testing.assert_allclose(u, best[3][decision:], atol=2e-3)
     assert np.abs(best[3][decision:]).max() > 0.2  # not a trivial (all-zero) tail
@@ -111,18 +113,34 @@ def test_s4_clone_relabel_tracking_and_settled_window_shape_the_label(s4_plan_re
         g_mat, g_vec = plan.time_gap_rows(tail, maps, cfg, 1.0)
         return (g_mat @ u + g_vec)[t >= t[-1] - window_s]
 
-    plain, tier = clone.relabel_state(traffic, s0, cfg, cap, band, soft=0.0)
-    tracked, tier_tracked = clone.relabel_state(traffic, s0, cfg, cap, band, soft=0.0, track=0.05)
+    plain, tier = clone.relabel_state(traffic, s0, cfg, clone.Labeller(cap=cap, band=band, soft=0.0))
+    tracked, tier_tracked = clone.relabel_state(traffic, s0, cfg, clone.Labeller(cap=cap, band=band, soft=0.0,
+                                                                                  track=0.05))
     assert tier == tier_tracked == 0
     settled = plan.SETTLED_S
     assert np.mean(deviation(tracked, settled) ** 2) < 0.5 * np.mean(deviation(plain, settled) ** 2)
-    longer, tier_longer = clone.relabel_state(traffic, s0, cfg, cap, band, soft=0.0, settled_s=settled + 5)
+    longer, tier_longer = clone.relabel_state(traffic, s0, cfg, clone.Labeller(cap=cap, band=band, soft=0.0,
+                                                                                settled_s=settled + 5))
     assert tier_longer == 0
     v = tail[3][0, 0] + maps[1] @ longer  # the ego's speed under the label (Eq. 3)
     gap = deviation(longer, settled + 5)
     tau_v = cfg.reward.tau * v[t >= t[-1] - settled - 5]
     assert np.all(np.abs(gap) <= band * tau_v + 1e-6)  # within the band over the longer window
     assert np.any(np.abs(deviation(plain, settled + 5)) > band * tau_v)  # which the plain label is not
+
+
+def test_s4_clone_labeller_settles_from_the_crossing_or_the_window_whichever_is_first():
+    """Labeller.settled_steps: criterion 5's last seconds, and with ``settle_after`` every step from that
+    long after the lane crossing too (the crossing is in the state; the episode's end is not)."""
+    clone = _tool("s4_clone")
+    t = np.arange(401) * 0.1  # a 40 s episode
+    plain = clone.Labeller().settled_steps(t, cross=100)
+    assert t[plain].min() == pytest.approx(40.0 - clone.SETTLED_S)
+    early = clone.Labeller(settle_after=12.0).settled_steps(t, cross=100)  # crossing at 10 s
+    assert t[early].min() == pytest.approx(22.0) and early[t >= 22.0 - 1e-9].all()
+    late = clone.Labeller(settle_after=20.0).settled_steps(t, cross=100)  # 30 s: the window begins first
+    np.testing.assert_array_equal(late, plain)
+    np.testing.assert_array_equal(clone.Labeller(settle_after=12.0).settled_steps(t, cross=None), plain)
 
 
 def test_s4_clone_fits_demonstrated_commands_and_lane_decisions():

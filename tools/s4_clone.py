@@ -27,7 +27,8 @@ of the section), which the state does not show.
   ``--soft`` x mean (d - d_s - tau v)^2 over the settled steps (the band is out of reach from there), 4 none.
   ``--track W`` adds that soft term to tiers 0-2 as well (labels that aim at tau, not at the band's edge), and
   ``--settled S`` makes the labels' settled window the last S seconds instead of criterion 5's 15, so that a
-  policy that cannot see the episode's end learns to settle a little earlier. ``--order 0,3,1,2`` tries tier 3
+  policy that cannot see the episode's end learns to settle a little earlier; ``--settle-after S`` also
+  holds the band from S seconds after the lane crossing on, a moment the state does show. ``--order 0,3,1,2`` tries tier 3
   before relaxing the cap (the inverse TTC before the band).
 """
 
@@ -38,6 +39,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
@@ -103,32 +105,49 @@ def demonstrations(cfg: Config, episodes: int, seed: int, cap: float, jobs: int)
             "episode": np.concatenate([np.full(len(r[1]), kept[j]) for j, r in enumerate(rows)])}
 
 
-def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: float,
-                  warm: np.ndarray | None = None, margins: tuple[float, float] = (0.0, 0.0),
-                  track: float = 0.0, settled_s: float = SETTLED_S, order: tuple[int, ...] = TIER_ORDER,
+@dataclass(frozen=True)
+class Labeller:
+    """How ``relabel`` labels a visited state (the module's docstring has the tiers)."""
+
+    cap: float = 0.09  # 1/s, the programme's inverse-TTC cap (tier 0's)
+    band: float = s4_plan.TIME_GAP_TOLERANCE - s4_plan.EDGE  # the time-gap band, +- this share of tau
+    soft: float = 0.1  # per m^2, tier 3's time-gap tracking weight
+    margins: tuple[float, float] = (0.0, 0.0)  # m, Eq. 30's delta_1 and delta_2 cases widened
+    track: float = 0.0  # per m^2, the soft term in tiers 0-2 too (labels that aim at tau inside the band)
+    settled_s: float = SETTLED_S  # s, the labels' settled window: the episode's last settled_s seconds ...
+    settle_after: float | None = None  # s, ... and every step this long after the lane crossing (None: none)
+    order: tuple[int, ...] = TIER_ORDER  # the tiers tried, in turn
+
+    def settled_steps(self, t: np.ndarray, cross: int | None) -> np.ndarray:
+        """The steps [n + 1] where the labels hold the band, for times ``t`` and the crossing's step."""
+        settled = t >= t[-1] - self.settled_s
+        if self.settle_after is not None and cross is not None:
+            settled |= t >= t[cross] + self.settle_after
+        return settled
+
+
+def relabel_state(traffic, s0: int, cfg: Config, labeller: Labeller, warm: np.ndarray | None = None,
                   ) -> tuple[np.ndarray | None, int]:
     """The programme from physics step ``s0`` of an episode's ``traffic`` (X, Y, VX, VY [n + 1, N]; the ego's
-    realised lateral path is kept): its commands from there and the tier that was feasible. ``track`` adds
-    the soft term to tiers 0-2 as well (labels that aim at tau inside the band), and ``settled_s`` is the
-    labels' settled window (s; criterion 5 judges the last SETTLED_S). ``order``: the tiers tried, in turn."""
+    realised lateral path is kept): its commands from there and the tier that was feasible."""
     X, Y = traffic[0], traffic[1]
-    lane_width = cfg.road.lane_width
+    lane_width, lab = cfg.road.lane_width, labeller
     t = np.arange(X.shape[0]) * cfg.dynamics.dt
-    settled = (t >= t[-1] - settled_s)[s0:]
     tail = tuple(arr[s0:] for arr in traffic)
     crossed = np.flatnonzero(X[:, 0] >= lane_width)
     cross = int(crossed[0]) if crossed.size else None
+    settled = lab.settled_steps(t, cross)[s0:]
     passes_v2 = cross is not None and Y[cross, 0] > Y[cross, s4_plan.V2]
     crossing = cross - s0 if passes_v2 and cross > s0 else None
-    gap_band = (1 - band, 1 + band)
-    tiers = ((cap, gap_band), (1.5 * cap, gap_band), (3 * cap, gap_band), (cap, None))
+    gap_band = (1 - lab.band, 1 + lab.band)
+    tiers = ((lab.cap, gap_band), (1.5 * lab.cap, gap_band), (3 * lab.cap, gap_band), (lab.cap, None))
     maps = s4_plan.horizon_maps(tail[0].shape[0] - 1, cfg)  # shared by the tiers
-    for tier in order:
+    for tier in lab.order:
         c, bnd = tiers[tier]
         a_mat, b_vec, hold = s4_plan.longitudinal_constraints(tail, tail[0][:, 0], tail[2][:, 0], settled, cfg, c,
                                                               band=bnd, passes_v2=passes_v2, crossing=crossing,
-                                                              margins=margins, maps=maps)
-        weight, tracking = (soft if bnd is None else track), None
+                                                              margins=lab.margins, maps=maps)
+        weight, tracking = (lab.soft if bnd is None else lab.track), None
         if weight > 0:  # tau v - (d - d_s) on the settled steps, squared
             g_mat, g_vec = s4_plan.time_gap_rows(tail, maps, cfg, 1.0)
             tracking = (g_mat[settled], g_vec[settled], weight)
@@ -141,26 +160,25 @@ def relabel_state(traffic, s0: int, cfg: Config, cap: float, band: float, soft: 
 
 def relabel_episode(args) -> list[tuple[int, float, int]]:
     """(decision step, a_y label, tier) at every ``every``-th decision step of one rolled-out episode."""
-    traffic, cfg, cap, band, soft, every, margins, track, settled_s, order = args
+    traffic, cfg, labeller, every = args
     ds = cfg.dynamics.decision_steps
     steps = -(-(traffic[0].shape[0] - 1) // ds)
     labels, warm = [], None
     for i in range(0, steps, every):
-        u, tier = relabel_state(traffic, i * ds, cfg, cap, band, soft, warm, margins, track, settled_s, order)
+        u, tier = relabel_state(traffic, i * ds, cfg, labeller, warm)
         if u is not None:
             labels.append((i, float(u[0]), tier))
             warm = u[every:] if len(u) > every else None
     return labels
 
 
-def relabels(policy, cfg: Config, episodes: int, seed: int, cap: float, band: float, soft: float, every: int,
-             jobs: int, margins: tuple[float, float] = (0.0, 0.0), track: float = 0.0,
-             settled_s: float = SETTLED_S, order: tuple[int, ...] = TIER_ORDER) -> dict[str, np.ndarray]:
+def relabels(policy, cfg: Config, episodes: int, seed: int, labeller: Labeller, every: int, jobs: int
+             ) -> dict[str, np.ndarray]:
     recorder = Recorder(policy)
     seeds = episode_seeds(seed, episodes)[1:]
     tables = record_batch(policy.config, SCENARIO, recorder, seeds, [True] * episodes)
     rows = recorder.per_episode(tables)
-    work = [(traffic_arrays(tb), cfg, cap, band, soft, every, margins, track, settled_s, order) for tb in tables]
+    work = [(traffic_arrays(tb), cfg, labeller, every) for tb in tables]
     with ProcessPoolExecutor(jobs) as pool:
         labelled = list(pool.map(relabel_episode, work))
     obs = [rows[j][0][i] for j, labels in enumerate(labelled) for i, _, _ in labels]
@@ -269,16 +287,20 @@ def main(argv: list[str] | None = None) -> int:
     for p, episodes, seed in ((d, 300, 7000), (r, 60, 7100)):
         p.add_argument("--episodes", type=int, default=episodes, help=f"perturbed training starts (default {episodes})")
         p.add_argument("--seed", type=int, default=seed, help=f"seed of the starts (default {seed}; not 1000's)")
-        p.add_argument("--cap", type=float, default=0.09, help="the programme's inverse-TTC cap, 1/s (default 0.09)")
+        p.add_argument("--cap", type=float, default=Labeller.cap,
+                       help=f"the programme's inverse-TTC cap, 1/s (default {Labeller.cap:g})")
         p.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     r.add_argument("--policy", required=True, help="the policy rolled out (a clone)")
-    r.add_argument("--band", type=float, default=s4_plan.TIME_GAP_TOLERANCE - s4_plan.EDGE,
+    r.add_argument("--band", type=float, default=Labeller.band,
                    help="tier 0-2's time-gap band, +- this share of tau (default the plans')")
-    r.add_argument("--soft", type=float, default=0.1, help="tier 3's time-gap tracking weight, per m^2 (default 0.1)")
-    r.add_argument("--track", type=float, default=0.0,
+    r.add_argument("--soft", type=float, default=Labeller.soft,
+                   help=f"tier 3's time-gap tracking weight, per m^2 (default {Labeller.soft:g})")
+    r.add_argument("--track", type=float, default=Labeller.track,
                    help="the soft term's weight in tiers 0-2 too, per m^2 (default 0: none)")
-    r.add_argument("--settled", type=float, default=SETTLED_S,
+    r.add_argument("--settled", type=float, default=Labeller.settled_s,
                    help=f"the labels' settled window, s (default {SETTLED_S:g}, criterion 5's)")
+    r.add_argument("--settle-after", type=float, default=None, metavar="S",
+                   help="the labels also hold the band from S seconds after the lane crossing on (default: no)")
     r.add_argument("--order", default=",".join(map(str, TIER_ORDER)),
                    help="the tiers tried, in turn (default 0,1,2,3; 0,3,1,2 keeps the cap before the band)")
     r.add_argument("--every", type=int, default=2, help="label every N-th decision step (default 2)")
@@ -320,8 +342,10 @@ def main(argv: list[str] | None = None) -> int:
     from hybridlane.agents.policy import load_policy, policy_payload
 
     if args.command == "relabel":
-        data = relabels(load_policy(args.policy), cfg, args.episodes, args.seed, args.cap, args.band, args.soft,
-                        args.every, args.jobs, tuple(args.margins), args.track, args.settled, args.order)
+        labeller = Labeller(cap=args.cap, band=args.band, soft=args.soft, margins=tuple(args.margins),
+                            track=args.track, settled_s=args.settled, settle_after=args.settle_after,
+                            order=args.order)
+        data = relabels(load_policy(args.policy), cfg, args.episodes, args.seed, labeller, args.every, args.jobs)
         np.savez(args.out, **data)
         print(f"{args.out}: {len(data['a_y'])} labels, tiers {np.bincount(data['tier'], minlength=5).tolist()}, "
               f"{time.time() - t0:.0f} s")
