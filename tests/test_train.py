@@ -102,7 +102,7 @@ def test_run_errors_are_usage_errors(tiny, tmp_path):
     run = train(tiny, 1, "pdqn", 0, tmp_path / "r", episodes=4, progress=False)
     with pytest.raises(UsageError, match="already holds a run"):
         train(tiny, 1, "pdqn", 0, run, episodes=4, progress=False)
-    with pytest.raises(UsageError, match="config differs .* agent.gamma"):
+    with pytest.raises(UsageError, match=r"config differs .* agent.gamma \([0-9.]+, not 0.5\)"):  # stored, asked
         train(with_overrides(tiny, ["agent.gamma=0.5"]), 1, "pdqn", 0, run, episodes=8, resume=True, progress=False)
     with pytest.raises(UsageError, match="seed"):
         train(tiny, 1, "pdqn", 5, run, episodes=8, resume=True, progress=False)

@@ -28,8 +28,8 @@ of the section), which the state does not show.
   ``--track W`` adds that soft term to tiers 0-2 as well (labels that aim at tau, not at the band's edge), and
   ``--settled S`` makes the labels' settled window the last S seconds instead of criterion 5's 15, so that a
   policy that cannot see the episode's end learns to settle a little earlier; ``--settle-after S`` also
-  holds the band from S seconds after the lane crossing on, a moment the state does show. ``--order 0,3,1,2`` tries tier 3
-  before relaxing the cap (the inverse TTC before the band).
+  holds the band from S seconds after the lane crossing on, a moment the state does show. ``--order
+  0,3,1,2`` tries tier 3 before relaxing the cap (the inverse TTC before the band).
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ import argparse
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -47,7 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import s4_plan  # noqa: E402  (tools/ is not a package)
 
-from hybridlane.config import Config, ConfigError, preset  # noqa: E402
+from hybridlane.config import Config, preset  # noqa: E402
 from hybridlane.experiments.criteria import SETTLED_S  # noqa: E402
 from hybridlane.experiments.evaluate import episode_seeds  # noqa: E402
 from hybridlane.experiments.record import record_batch  # noqa: E402
@@ -278,6 +278,17 @@ def clone(policy, demos: list[dict], relabelled: list[dict], steps: int, lr: flo
     return policy
 
 
+def tier_order(text: str) -> tuple[int, ...]:
+    """``--order``: comma-separated tiers among TIER_ORDER's."""
+    try:
+        order = tuple(int(t) for t in text.split(","))
+    except ValueError:
+        order = ()
+    if not order or not set(order) <= set(TIER_ORDER):
+        raise argparse.ArgumentTypeError(f"tiers among {','.join(map(str, TIER_ORDER))}, comma-separated: {text!r}")
+    return order
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -301,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"the labels' settled window, s (default {SETTLED_S:g}, criterion 5's)")
     r.add_argument("--settle-after", type=float, default=None, metavar="S",
                    help="the labels also hold the band from S seconds after the lane crossing on (default: no)")
-    r.add_argument("--order", default=",".join(map(str, TIER_ORDER)),
+    r.add_argument("--order", type=tier_order, default=TIER_ORDER,
                    help="the tiers tried, in turn (default 0,1,2,3; 0,3,1,2 keeps the cap before the band)")
     r.add_argument("--every", type=int, default=2, help="label every N-th decision step (default 2)")
     r.add_argument("--margins", type=float, nargs=2, default=(0.0, 0.0), metavar=("D1", "D2"),
@@ -323,13 +334,6 @@ def main(argv: list[str] | None = None) -> int:
     for p in (d, r, c):
         p.add_argument("--out", required=True, help="the file written (.npz; clone: a policy .msgpack)")
     args = parser.parse_args(argv)
-    if args.command == "relabel":
-        try:
-            args.order = tuple(int(t) for t in args.order.split(","))
-        except ValueError:
-            args.order = ()
-        if not args.order or not set(args.order) <= set(TIER_ORDER):
-            parser.error(f"--order: tiers among {','.join(map(str, TIER_ORDER))}, comma-separated")
     cfg = preset("default")
     t0 = time.time()
     if args.command == "demos":
@@ -351,11 +355,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{time.time() - t0:.0f} s")
         return 0
     start = load_policy(args.start)
-    if args.fresh is not None:
-        try:
-            start = fresh_policy(start, args.fresh, args.seed)
-        except ConfigError as exc:
-            parser.error(str(exc))
+    if args.fresh is not None:  # a bad override is a ConfigError: one line (hybridlane.cli.run_tool)
+        start = fresh_policy(start, args.fresh, args.seed)
     policy = clone(start, [dict(np.load(f)) for f in args.demos],
                    [dict(np.load(f)) for f in args.relabels], args.steps, args.lr, args.margin, args.drop_last,
                    tuple(int(t) for t in args.keep_tiers.split(",")), args.seed, decay=args.decay, anchor=args.anchor)
