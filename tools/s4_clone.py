@@ -279,7 +279,7 @@ def clone(policy, demos: list[dict], relabelled: list[dict], steps: int, lr: flo
 
 
 def tier_order(text: str) -> tuple[int, ...]:
-    """``--order``: comma-separated tiers among TIER_ORDER's."""
+    """``--order``, ``--keep-tiers``: comma-separated tiers among TIER_ORDER's."""
     try:
         order = tuple(int(t) for t in text.split(","))
     except ValueError:
@@ -324,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--lr", type=float, default=1e-3, help="learning rate (default 1e-3)")
     c.add_argument("--margin", type=float, default=0.05, help="the large-margin loss's margin (default 0.05)")
     c.add_argument("--drop-last", type=float, default=0.0, help="seconds at the demonstrations' end without a_y")
-    c.add_argument("--keep-tiers", default="0,1,2,3", help="the relabels' tiers used (default 0,1,2,3)")
+    c.add_argument("--keep-tiers", type=tier_order, default=TIER_ORDER, help="the relabels' tiers used (default 0,1,2,3)")
     c.add_argument("--seed", type=int, default=0, help="seed of the minibatches (and of --fresh networks; default 0)")
     c.add_argument("--fresh", nargs="*", default=None, metavar="SECTION.FIELD=VALUE",
                    help="start from new networks of the start's config with these changes (e.g. agent.hidden_size=256)")
@@ -359,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
         start = fresh_policy(start, args.fresh, args.seed)
     policy = clone(start, [dict(np.load(f)) for f in args.demos],
                    [dict(np.load(f)) for f in args.relabels], args.steps, args.lr, args.margin, args.drop_last,
-                   tuple(int(t) for t in args.keep_tiers.split(",")), args.seed, decay=args.decay, anchor=args.anchor)
+                   args.keep_tiers, args.seed, decay=args.decay, anchor=args.anchor)
     networks = SimpleNamespace(actor=policy.actor_params, critic=policy.critic_params)  # what policy_payload reads
     write_msgpack(Path(args.out), POLICY_FORMAT, policy_payload(policy.config, networks, SCENARIO, 0))
     print(f"{args.out}: cloned from {args.start} in {time.time() - t0:.0f} s")
