@@ -63,6 +63,11 @@ class RewardWeights:
         doc="weight of minus the largest inverse TTC against V1..V4, the per-step quantity of Eq. 30's metric "
             "(R1 counts distance, not closing speed); 0 is the paper",
     )
+    time_gap: float = param(
+        0.0, "", "ours (the paper has no such term)", lo=0.0,
+        doc="weight of minus the settled-time-gap hinge in the ideal lane (criterion 5 of the agent issue; R3 "
+            "asks for a speed, never for the gap itself); 0 is the paper",
+    )
 
 
 @dataclass(frozen=True)
@@ -113,6 +118,16 @@ class RewardConfig:
         0.0, "m", "ours (the paper has no such term)", lo=0.0,
         doc="widens delta_2 in the inverse-TTC term only: its lateral case counts while |dy| < delta_2 + this "
             "(as the delta_1 margin); 0 is the plain term",
+    )
+    time_gap_tolerance: float = param(
+        0.25, "", "ours: criterion 5's band, tau +-25%", lo=0.0,
+        doc="the time-gap term counts only the relative error |T / tau - 1| beyond this, T = (dy - d_s) / v_y0 "
+            "to the leader in the ego's lane (the gap R3 and Eq. 15-16 use)",
+    )
+    time_gap_cap: float = param(
+        1.0, "", "ours", lo=0.0, lo_open=True,
+        doc="the time-gap term's largest cost per step: an ego far behind, or stopped, costs this, not an "
+            "unbounded error",
     )
     terminal_penalty: float = param(
         0.0, "", "ours (DECISIONS.md trial)", hi=0.0,

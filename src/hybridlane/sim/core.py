@@ -55,7 +55,7 @@ class StepResult:
     reward: np.ndarray  # [E] weighted total (Eq. 19) plus terminal penalty, scaled if reward.scale_output
     terminated: np.ndarray  # [E] bool
     truncated: np.ndarray  # [E] bool
-    terms: np.ndarray  # [E, 8] R1..R5 and our comfort, efficiency, inverse TTC, unweighted, summed over the physics steps (a view of [8, E])
+    terms: np.ndarray  # [E, 9] R1..R5 and our comfort, efficiency, inverse TTC, time gap, unweighted, summed over the physics steps (a view of [9, E])
     penalty: np.ndarray  # [E] terminal penalty (raw units)
     total: np.ndarray  # [E] weighted total plus penalty, raw units
     ideal_lane: np.ndarray  # [E] n_0* at the end of the step
@@ -119,6 +119,7 @@ class Simulation:
         self._vehicle_width = road.vehicle_width
         self._ttc_cap = 1.0 / dyn.dt
         self._ttc_threshold = rc.inverse_ttc_threshold
+        self._time_gap_tolerance, self._time_gap_cap = rc.time_gap_tolerance, rc.time_gap_cap
         self._tie_previous = rc.ideal_lane_tie != "current"
         self._section_length = road.section_length
         self._body = np.array([road.vehicle_width, road.vehicle_length])[:, None, None]
@@ -245,7 +246,7 @@ class Simulation:
         return p
 
     def _reward_terms(self, data: np.ndarray, p: _Percept, out: np.ndarray) -> None:
-        """R1..R5 and our comfort, efficiency and inverse TTC [8, E] at the current state into ``out``."""
+        """R1..R5 and our comfort, efficiency, inverse TTC and time gap [9, E] at the current state into ``out``."""
         e = data.shape[2]
         block = p.rows[:20].reshape(4, 5, e).transpose(1, 0, 2)  # [5, 4, E]
         dist = np.abs(block[:2])  # (|dx|, |dy|) [2, 4, E]
@@ -265,6 +266,8 @@ class Simulation:
             ttc_near, (delta_1, delta_2) = None, self._ttc_thresholds
         rewards.inverse_ttc_rows(block, dist, p.found, delta_1, delta_2, self._vehicle_width, self._ttc_cap,
                                  out=out[7], near=ttc_near, threshold=self._ttc_threshold)
+        rewards.time_gap_rows(dist[1, 0], p.found[0] & (p.lanes[0] == p.target), data[3, 0], self._tau,
+                              self._standstill, self._time_gap_tolerance, self._time_gap_cap, out=out[8])
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""

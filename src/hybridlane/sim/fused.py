@@ -44,11 +44,12 @@ NUM_LANE_SLOTS = 3  # lanes are indexed 1, 2 (slot 0 unused), as in sentinel_tab
 (C_DT, C_HALF_DT2, C_LOW_X, C_LOW_Y, C_HIGH_X, C_HIGH_Y, C_LANE_WIDTH, C_ROAD_WIDTH, C_HALF_WIDTH,
  C_VEHICLE_WIDTH, C_VEHICLE_LENGTH, C_TTC_CAP, C_SECTION_LENGTH, C_FREE_FLOW, C_DELTA_1, C_DELTA_2, C_DELTA_3,
  C_FLOOR, C_BOUND, C_TAU, C_STANDSTILL, C_R5_MAGNITUDE, C_VX_MAX, C_TERMINAL_PENALTY, C_TIME_LIMIT, C_OUT_SCALE,
- C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD, C_TTC_DELTA_1, C_TTC_DELTA_2, C_R4_CAP2) = range(31)
-C_CENTRES = 31  # [3] Eq. 8's centre of lane n at C_CENTRES + n
+ C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD, C_TTC_DELTA_1, C_TTC_DELTA_2, C_R4_CAP2, C_TIME_GAP_TOLERANCE,
+ C_TIME_GAP_CAP) = range(33)
+C_CENTRES = 33  # [3] Eq. 8's centre of lane n at C_CENTRES + n
 C_SENTINELS = C_CENTRES + NUM_LANE_SLOTS  # [5, 4, 3] sentinel_table
 C_SCALE = C_SENTINELS + NUM_FEATURES * NUM_ROLES * NUM_LANE_SLOTS  # [24] normalisation divisors
-C_WEIGHTS = C_SCALE + OBSERVATION_SIZE  # [8]
+C_WEIGHTS = C_SCALE + OBSERVATION_SIZE  # [NUM_TERMS]
 C_ACTION_LOW = C_WEIGHTS + NUM_TERMS  # [3, 2] Table 1
 C_ACTION_HIGH = C_ACTION_LOW + 6
 C_SIZE = C_ACTION_HIGH + 6
@@ -60,7 +61,7 @@ I_WEIGHTED = 7  # [I_NUM_WEIGHTED] the rows of the weighted total, in order
 I_PROFILED = I_WEIGHTED + NUM_TERMS  # [I_NUM_PROFILED] scenario 4's profiled vehicles
 
 # rows of the per-step output arrays (``Simulation`` makes views of them)
-F_REWARD, F_TOTAL, F_PENALTY, F_TERMS = 0, 1, 2, 3  # fo [F_SIZE, E]; terms [8, E] from F_TERMS
+F_REWARD, F_TOTAL, F_PENALTY, F_TERMS = 0, 1, 2, 3  # fo [F_SIZE, E]; terms [NUM_TERMS, E] from F_TERMS
 F_APPLIED = F_TERMS + NUM_TERMS  # [2, E] applied (a_x, a_y)
 F_SIZE = F_APPLIED + 2
 B_TERMINATED, B_TRUNCATED, B_COLLISION, B_BOUNDARY, B_END, B_TIME_LIMIT, B_PROJECTED = range(7)  # bo [7, E]
@@ -91,6 +92,7 @@ def constants(cfg: Config, profiled: np.ndarray, weighted_rows: np.ndarray) -> t
     cf[C_TTC_THRESHOLD] = rc.inverse_ttc_threshold
     cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2] = inverse_ttc_thresholds(rc)
     cf[C_R4_CAP2] = lane_keeping_cap2(rc)
+    cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP] = rc.time_gap_tolerance, rc.time_gap_cap
     cf[C_CENTRES:C_SENTINELS] = (np.arange(NUM_LANE_SLOTS) - 0.5) * road.lane_width
     cf[C_SENTINELS:C_SCALE] = sentinel_table(cfg).ravel()
     cf[C_SCALE:C_WEIGHTS] = normalisation_scale(cfg)
@@ -259,6 +261,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
     r4_cap2 = cf[C_R4_CAP2]
     vehicle_width, cap, vx_max, magnitude = cf[C_VEHICLE_WIDTH], cf[C_TTC_CAP], cf[C_VX_MAX], cf[C_R5_MAGNITUDE]
     ttc_threshold, ttc_delta_1, ttc_delta_2 = cf[C_TTC_THRESHOLD], cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2]
+    time_gap_tolerance, time_gap_cap = cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP]
     rows = np.empty(OBSERVATION_SIZE)
     found = np.empty(NUM_ROLES, np.bool_)
     best, who = np.empty(NUM_ROLES), np.empty(NUM_ROLES, np.int64)
@@ -345,6 +348,13 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
             sub[5] = -(ax0 * ax0 + ay0 * ay0)  # comfort
             sub[6] = _min(vy0, v_f) / v_f  # efficiency
             sub[7] = -_max(_min(worst, cap) - ttc_threshold, 0.0)  # inverse TTC, less its threshold
+            # time gap (time_gap_rows): the hinge on |T / tau - 1| in the ideal lane behind a leader
+            if found[0] and lanes[0, e] == target:
+                gap_err = _min(_max(abs((gap - standstill) / (tau * vy0) - 1.0) - time_gap_tolerance, 0.0),
+                               time_gap_cap) if vy0 > 0.0 else time_gap_cap
+                sub[8] = -gap_err
+            else:
+                sub[8] = 0.0
             for q in range(NUM_TERMS):
                 fo[F_TERMS + q, e] = sub[q] if i == 0 else fo[F_TERMS + q, e] + sub[q]
             # events

@@ -11,9 +11,9 @@ import numpy as np
 
 from hybridlane.config import Config
 
-# R1..R5 of the paper, then our comfort, efficiency and inverse-TTC terms (weight 0 in the paper preset)
+# R1..R5 of the paper, then our comfort, efficiency, inverse-TTC and time-gap terms (weight 0 in the paper preset)
 TERM_NAMES = ("safety_vehicles", "safety_boundary", "car_following", "lane_keeping", "lane_changing", "comfort",
-              "efficiency", "inverse_ttc")
+              "efficiency", "inverse_ttc", "time_gap")
 
 
 def bounded_log2(distance: np.ndarray, threshold: float, bound: float) -> np.ndarray:
@@ -218,7 +218,38 @@ def inverse_ttc_rows(block: np.ndarray, dist: np.ndarray, found: np.ndarray, del
     return np.negative(worst, out=worst)
 
 
+def time_gap(gap: np.ndarray, has_leader: np.ndarray, in_ideal_lane: np.ndarray, vy0: np.ndarray,
+             cfg: Config) -> np.ndarray:
+    """Ours, not the paper's: minus the time gap's relative error beyond the tolerance, in the ideal lane.
+
+    T = (gap - d_s) / v_y0 is the time gap to the leader V1 (``gap`` centre to centre, as R3's and
+    criterion 5's), and the term is -min(max(|T / tau - 1| - tolerance, 0), cap) while the ego is in
+    its ideal lane behind a leader, 0 otherwise. R3 (Eq. 14) asks for the desired speed of Eq. 15-16,
+    whose equilibrium is this gap, but with the floor R^b and the comfort and inverse-TTC terms an
+    ego that never closes up on its new leader pays less than one that does. The hinge is zero in
+    the band that criterion 5 accepts, so it pays for reaching the band and for nothing else.
+    Weighted by ``reward.weights.time_gap`` (0 = the paper)."""
+    rc = cfg.reward
+    return time_gap_rows(gap, has_leader & in_ideal_lane, vy0, rc.tau, rc.standstill_distance,
+                         rc.time_gap_tolerance, rc.time_gap_cap)
+
+
+def time_gap_rows(gap, counts, vy0, tau: float, standstill: float, tolerance: float, cap: float,
+                  out: np.ndarray | None = None) -> np.ndarray:
+    """The time-gap term with the constants unpacked (see ``time_gap``); ``counts`` [E] is "in the
+    ideal lane behind a leader". A stopped ego (v_y0 <= 0) has an unbounded time gap: the cap."""
+    moving = np.greater(vy0, 0.0)
+    err = np.divide(np.subtract(gap, standstill), np.multiply(tau, np.where(moving, vy0, 1.0)))
+    err -= 1.0
+    np.abs(err, out=err)
+    err -= tolerance
+    np.copyto(err, cap, where=~moving)
+    np.clip(err, 0.0, cap, out=err)
+    err *= counts
+    return np.negative(err, out=out)
+
+
 def weight_vector(cfg: Config) -> np.ndarray:
     w = cfg.reward.weights
     return np.array([w.safety_vehicles, w.safety_boundary, w.car_following, w.lane_keeping, w.lane_changing,
-                     w.comfort, w.efficiency, w.inverse_ttc])
+                     w.comfort, w.efficiency, w.inverse_ttc, w.time_gap])
