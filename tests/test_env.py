@@ -223,3 +223,18 @@ def test_comfort_weight_enters_the_total():
     _, r_smooth, _, _, info = smooth.step(action)
     assert info_plain["reward_terms"]["comfort"] == pytest.approx(-4.0)  # reported even with weight 0
     assert r_smooth == pytest.approx(r_plain - 2.0 * 4.0)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_time_gap_term_measures_the_ideal_lanes_leader(backend):
+    """Scenario 2, the step above: the ego (lane 1, y 0.505 m, 5.1 m/s) has lane 2 as its ideal lane, whose
+    leader is 70.6 - 0.505 m ahead: T = (70.095 - 10) / 5.1 s, |T / 2 - 1| - 0.25 = 4.642 (cap raised to 10)."""
+    env = LaneChangeEnv(scenario=2, preset="paper", backend=backend,
+                        config={"reward": {"time_gap_cap": 10.0, "weights": {"time_gap": 2.0}}})
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step((2, np.array([0.3, 1.0])))
+    assert info["ideal_lane"] == 2 and info["vehicles"]["lane"][0, 0] == 1
+    expected = abs((70.095 - 10.0) / (2.0 * 5.1) - 1.0) - 0.25
+    assert info["reward_terms"]["time_gap"] == pytest.approx(-expected)
+    terms = np.array([info["reward_terms"][n] for n in TERM_NAMES])
+    assert reward == pytest.approx(terms @ weight_vector(env.cfg))

@@ -286,3 +286,19 @@ def test_learns_hybrid_bandit_better_than_random():
     random = HybridBandit.reward(test, rk, rng.uniform(-3, 3, 2000)).mean()
     best = np.maximum(0.5, np.abs(test[:, 0])).mean()
     assert learned > random + 0.5 * (best - random), (learned, random, best)
+
+
+def test_actor_delay_trains_the_critic_alone_for_its_updates():
+    agent = make("mpdqn", actor_delay=3)
+    rng = np.random.default_rng(7)
+    state = agent.init(jax.random.PRNGKey(0))
+    start = jax.tree.map(np.array, (state.actor, state.critic))
+    for i in range(4):
+        state, _ = agent.update(state, random_batch(rng, 32))
+        actor_moved = any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(start[0]), jax.tree.leaves(state.actor)))
+        critic_moved = any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(start[1]), jax.tree.leaves(state.critic)))
+        assert critic_moved
+        assert actor_moved == (i >= 3), f"update {i + 1}"  # updates 1-3 are the critic's alone
+    # the actor's first step after the delay is Adam's first step: its moments waited too
+    counts = [leaf for leaf in jax.tree.leaves(state.actor_opt) if np.ndim(leaf) == 0]
+    assert [int(c) for c in counts] == [1]

@@ -171,19 +171,17 @@ def test_inverse_ttc_term_is_the_worst_closing_rate_over_the_roles():
 
 def test_time_gap_term_is_the_hinge_on_the_relative_time_gap_error():
     # tau 2 s, d_s 10 m, tolerance 25%, cap 1: T = (gap - 10) / v_y0
-    gap = np.array([30.0, 36.0, 40.0, 25.0, 70.0, 200.0, 5.0, 40.0, 40.0, 30.0])
-    v = np.array([10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 0.0, 10.0, 10.0])
-    leader = np.array([True] * 8 + [False, True])
-    ideal = np.array([True] * 9 + [False])
-    got = rewards.time_gap(gap, leader, ideal, v, CFG)
+    gap = np.array([30.0, 36.0, 40.0, 25.0, 70.0, 200.0, 5.0, 40.0, 40.0])
+    v = np.array([10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 0.0, 10.0])
+    leader = np.array([True] * 8 + [False])
+    got = rewards.time_gap(gap, leader, v, CFG)
     # T = 2 s: on tau; 2.6 s: 30% off, 0.05 beyond the band; 3 s: 0.25; 1.5 s: on the band's edge;
     # 6 s: 200% off, capped at 1; 19 s: capped; 5 m, inside d_s: T < 0, capped; stopped: capped;
-    # no leader, or not in the ideal lane: 0
-    assert got == pytest.approx([0.0, -0.05, -0.25, 0.0, -1.0, -1.0, -1.0, -1.0, 0.0, 0.0])
+    # no leader in the ideal lane: 0
+    assert got == pytest.approx([0.0, -0.05, -0.25, 0.0, -1.0, -1.0, -1.0, -1.0, 0.0])
 
 
 def test_time_gap_term_follows_its_tolerance_and_cap():
     cfg = with_overrides(CFG, ["reward.time_gap_tolerance=0", "reward.time_gap_cap=0.5"])
-    got = rewards.time_gap(np.array([30.0, 34.0, 70.0]), np.array([True] * 3), np.array([True] * 3),
-                           np.array([10.0, 10.0, 10.0]), cfg)
+    got = rewards.time_gap(np.array([30.0, 34.0, 70.0]), np.array([True] * 3), np.array([10.0, 10.0, 10.0]), cfg)
     assert got == pytest.approx([0.0, -0.2, -0.5])  # T 2.4 s is 20% off tau; 6 s, capped at 0.5

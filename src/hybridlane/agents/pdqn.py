@@ -236,6 +236,10 @@ class PDQN:
         actor_loss, g_actor = jax.value_and_grad(self.actor_loss)(state.actor, critic, batch)
         step, actor_opt = self.actor_tx.update(g_actor, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, step)
+        if self.cfg.actor_delay > 0:  # the critic's warm-up: the actor and its moments wait (a Python branch)
+            learns = state.updates >= self.cfg.actor_delay
+            actor, actor_opt = jax.tree.map(lambda new, old: jnp.where(learns, new, old),
+                                            (actor, actor_opt), (state.actor, state.actor_opt))
         critic_target = optax.incremental_update(critic, state.critic_target, self.cfg.critic_target_rate)
         actor_target = optax.incremental_update(actor, state.actor_target, self.cfg.actor_target_rate)
         new = TrainState(actor, critic, actor_target, critic_target, actor_opt, critic_opt, state.updates + 1)

@@ -75,6 +75,12 @@ class AgentConfig:
             "||x(s) - x(s')||^2, each parameter scaled to [-1, 1] of its range: a policy whose accelerations "
             "change less from one decision to the next (less jitter in Eq. 29's C); 0 = Eq. 27 alone",
     )
+    actor_delay: int = param(
+        0, "updates", "ours: critic warm-up before fine-tuning (the paper trains both from the start)", lo=0,
+        doc="the first this many updates of a run train the critic alone (Eq. 26) and leave the actor and its "
+            "optimiser as they are: a run that starts from train.init_policy under another reward first learns "
+            "that policy's Q before Eq. 27 climbs it; 0 = Algorithm 1",
+    )
     scale_inputs: bool = param(
         True, "", "ours",
         doc="divide the 24 inputs by observation.normalisation_scale inside the networks (gaps reach 700 m, "

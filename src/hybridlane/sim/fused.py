@@ -348,9 +348,11 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
             sub[5] = -(ax0 * ax0 + ay0 * ay0)  # comfort
             sub[6] = _min(vy0, v_f) / v_f  # efficiency
             sub[7] = -_max(_min(worst, cap) - ttc_threshold, 0.0)  # inverse TTC, less its threshold
-            # time gap (time_gap_rows): the hinge on |T / tau - 1| in the ideal lane behind a leader
-            if found[0] and lanes[0, e] == target:
-                gap_err = _min(_max(abs((gap - standstill) / (tau * vy0) - 1.0) - time_gap_tolerance, 0.0),
+            # time gap (time_gap_rows): the hinge on |T / tau - 1| to the ideal lane's leader, V1 in it, else V3
+            lead = 0 if lanes[0, e] == target else 2
+            if found[lead]:
+                lead_gap = abs(rows[NUM_FEATURES * lead + 1])
+                gap_err = _min(_max(abs((lead_gap - standstill) / (tau * vy0) - 1.0) - time_gap_tolerance, 0.0),
                                time_gap_cap) if vy0 > 0.0 else time_gap_cap
                 sub[8] = -gap_err
             else:

@@ -218,26 +218,27 @@ def inverse_ttc_rows(block: np.ndarray, dist: np.ndarray, found: np.ndarray, del
     return np.negative(worst, out=worst)
 
 
-def time_gap(gap: np.ndarray, has_leader: np.ndarray, in_ideal_lane: np.ndarray, vy0: np.ndarray,
-             cfg: Config) -> np.ndarray:
-    """Ours, not the paper's: minus the time gap's relative error beyond the tolerance, in the ideal lane.
+def time_gap(gap: np.ndarray, has_leader: np.ndarray, vy0: np.ndarray, cfg: Config) -> np.ndarray:
+    """Ours, not the paper's: minus the time gap's relative error beyond the tolerance.
 
-    T = (gap - d_s) / v_y0 is the time gap to the leader V1 (``gap`` centre to centre, as R3's and
-    criterion 5's), and the term is -min(max(|T / tau - 1| - tolerance, 0), cap) while the ego is in
-    its ideal lane behind a leader, 0 otherwise. R3 (Eq. 14) asks for the desired speed of Eq. 15-16,
-    whose equilibrium is this gap, but with the floor R^b and the comfort and inverse-TTC terms an
-    ego that never closes up on its new leader pays less than one that does. The hinge is zero in
-    the band that criterion 5 accepts, so it pays for reaching the band and for nothing else.
-    Weighted by ``reward.weights.time_gap`` (0 = the paper)."""
+    T = (gap - d_s) / v_y0 is the time gap to the leader of the ideal lane (``gap`` centre to centre,
+    as R3's and criterion 5's): V1 once the ego is in the ideal lane, V3 before it crosses. The term
+    is -min(max(|T / tau - 1| - tolerance, 0), cap) while that leader exists, 0 otherwise. R3
+    (Eq. 14) asks for the desired speed of Eq. 15-16, whose equilibrium is this gap, but with the
+    floor R^b and the comfort and inverse-TTC terms an ego that never closes up on its new leader
+    pays less than one that does. The hinge is zero in the band that criterion 5 accepts, so it
+    pays for reaching the band and for nothing else; counting V3 before the crossing means that
+    staying out of the ideal lane does not escape it. Weighted by ``reward.weights.time_gap``
+    (0 = the paper)."""
     rc = cfg.reward
-    return time_gap_rows(gap, has_leader & in_ideal_lane, vy0, rc.tau, rc.standstill_distance,
-                         rc.time_gap_tolerance, rc.time_gap_cap)
+    return time_gap_rows(gap, has_leader, vy0, rc.tau, rc.standstill_distance, rc.time_gap_tolerance,
+                         rc.time_gap_cap)
 
 
 def time_gap_rows(gap, counts, vy0, tau: float, standstill: float, tolerance: float, cap: float,
                   out: np.ndarray | None = None) -> np.ndarray:
-    """The time-gap term with the constants unpacked (see ``time_gap``); ``counts`` [E] is "in the
-    ideal lane behind a leader". A stopped ego (v_y0 <= 0) has an unbounded time gap: the cap."""
+    """The time-gap term with the constants unpacked (see ``time_gap``); ``counts`` [E] is "the ideal
+    lane has a leader". A stopped ego (v_y0 <= 0) has an unbounded time gap: the cap."""
     moving = np.greater(vy0, 0.0)
     err = np.divide(np.subtract(gap, standstill), np.multiply(tau, np.where(moving, vy0, 1.0)))
     err -= 1.0
