@@ -13,6 +13,7 @@ from hybridlane.envs.lane_change import LaneChangeEnv
 from hybridlane.experiments import metrics
 from hybridlane.experiments.evaluate import evaluation_config
 from hybridlane.experiments.record import record_episode
+from hybridlane.sim.rewards import TERM_NAMES
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
@@ -42,7 +43,7 @@ def test_reward_terms_sum_to_the_return(capsys):
     row = capsys.readouterr().out.strip().splitlines()[-1].strip("| ").split(" | ")
     assert row[0] == "mobil-idm"
     terms, ret = np.array(row[1:-1], float), float(row[-1])
-    assert len(terms) == 8 and abs(terms.sum() - ret) <= 8  # each cell is rounded to a unit
+    assert len(terms) == len(TERM_NAMES) and abs(terms.sum() - ret) <= len(TERM_NAMES)  # each cell rounded to a unit
     assert terms[3] < -1000  # R4 charges the time in lane 1 while lane 2 is ideal
 
 
