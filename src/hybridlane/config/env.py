@@ -65,8 +65,8 @@ class RewardWeights:
     )
     time_gap: float = param(
         0.0, "", "ours (the paper has no such term)", lo=0.0,
-        doc="weight of minus the settled-time-gap hinge in the ideal lane (criterion 5 of the agent issue; R3 "
-            "asks for a speed, never for the gap itself); 0 is the paper",
+        doc="weight of minus the time-gap hinge to the ideal lane's leader, V1 in that lane, V3 before the "
+            "crossing (criterion 5 of the agent issue; R3 asks for a speed, never for the gap itself); 0 is the paper",
     )
 
 
@@ -122,7 +122,7 @@ class RewardConfig:
     time_gap_tolerance: float = param(
         0.25, "", "ours: criterion 5's band, tau +-25%", lo=0.0,
         doc="the time-gap term counts only the relative error |T / tau - 1| beyond this, T = (dy - d_s) / v_y0 "
-            "to the leader in the ego's lane (the gap R3 and Eq. 15-16 use)",
+            "to the ideal lane's leader, centre to centre (the gap R3 and Eq. 15-16 use)",
     )
     time_gap_cap: float = param(
         1.0, "", "ours", lo=0.0, lo_open=True,
