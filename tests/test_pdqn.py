@@ -302,3 +302,47 @@ def test_actor_delay_trains_the_critic_alone_for_its_updates():
     # the actor's first step after the delay is Adam's first step: its moments waited too
     counts = [leaf for leaf in jax.tree.leaves(state.actor_opt) if np.ndim(leaf) == 0]
     assert [int(c) for c in counts] == [1]
+
+
+def test_anchor_adds_td3_bc_and_dqfd_terms_to_the_losses():
+    """lambda_A mean ||u - u_0||^2 on the actor loss, mu x DQfD's margin towards k_0 on the critic loss."""
+    from hybridlane.agents.pdqn import Anchor
+
+    lam, mu, m = 2.5, 0.7, 0.05
+    agent, plain = make("mpdqn", anchor_weight=lam, anchor_k_weight=mu, anchor_k_margin=m), make("mpdqn")
+    state = agent.init(jax.random.PRNGKey(1))
+    start = agent.init(jax.random.PRNGKey(2))  # the anchor: other networks
+    anchor = Anchor(start.actor, start.critic)
+    batch = random_batch(np.random.default_rng(3), 64)
+    obs = batch["obs"]
+    u = np.asarray(agent.actor_net.apply(state.actor, obs / agent.obs_scale))
+    u_0 = np.asarray(agent.actor_net.apply(start.actor, obs / agent.obs_scale))
+    got = agent.actor_loss(state.actor, state.critic, batch, anchor) - plain.actor_loss(state.actor, state.critic, batch)
+    assert float(got) == pytest.approx(lam * np.mean(np.sum((u - u_0) ** 2, axis=(1, 2))), rel=1e-4)
+    k_0 = np.asarray(agent.greedy(start.actor, start.critic, obs)[0])
+    q = np.asarray(agent.q_values(state.critic, obs, agent.parameters(state.actor, obs)))
+    off = np.ones_like(q)
+    off[np.arange(len(k_0)), k_0] = 0.0
+    margin = np.max(q + m * off, axis=1) - q[np.arange(len(k_0)), k_0]
+    got = agent.critic_loss(state.critic, state, batch, anchor) - plain.critic_loss(state.critic, state, batch)
+    assert float(got) == pytest.approx(mu * margin.mean(), rel=1e-4)
+    assert agent.actor_loss(state.actor, state.critic, batch, Anchor(state.actor, state.critic)) == pytest.approx(
+        float(plain.actor_loss(state.actor, state.critic, batch)))  # held at itself: no behaviour cost
+
+
+def test_anchor_holds_the_actor_near_its_start():
+    from hybridlane.agents.pdqn import Anchor
+
+    rng = np.random.default_rng(4)
+    batches = [random_batch(rng, 64) for _ in range(60)]
+    drift = {}
+    for lam in (0.0, 50.0):
+        agent = make("mpdqn", anchor_weight=lam, actor_lr=1e-3, critic_lr=1e-3)
+        state = agent.init(jax.random.PRNGKey(5))
+        anchor = Anchor(jax.tree.map(jnp.copy, state.actor), jax.tree.map(jnp.copy, state.critic))
+        for batch in batches:
+            state, _ = agent.update(state, batch, anchor)
+        obs = batches[0]["obs"]
+        moved = agent.actor_net.apply(state.actor, obs / agent.obs_scale) - agent.actor_net.apply(anchor.actor, obs / agent.obs_scale)
+        drift[lam] = float(jnp.mean(moved ** 2))
+    assert drift[50.0] < 0.25 * drift[0.0]

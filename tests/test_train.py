@@ -435,6 +435,23 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
               progress=False)
 
 
+def test_anchor_holds_a_fine_tune_near_its_start_and_needs_one(tiny, tmp_path):
+    """agent.anchor_weight: a fine-tune from a policy moves its actor less than the same run without it;
+    without train.init_policy it is a one-line UsageError."""
+    first = train(tiny, 1, "mpdqn", 5, tmp_path / "first", episodes=8, progress=False)
+    start = leaves(load_policy(first).actor_params)
+    drift = {}
+    for lam in ("0", "100"):
+        cfg = with_overrides(tiny, [f"train.init_policy={first}", f"agent.anchor_weight={lam}", "agent.actor_lr=1e-3"])
+        run = train(cfg, 1, "mpdqn", 6, tmp_path / f"tuned-{lam}", episodes=8, progress=False)
+        tuned = leaves(load_policy(str(run / "checkpoint.msgpack")).actor_params)  # the last networks, not the kept
+        drift[lam] = sum(float(np.sum((a - b) ** 2)) for a, b in zip(tuned, start))
+    assert 0 < drift["100"] < 0.5 * drift["0"]
+    with pytest.raises(UsageError, match="need train.init_policy"):
+        train(with_overrides(tiny, ["agent.anchor_k_weight=1"]), 1, "mpdqn", 6, tmp_path / "none", episodes=4,
+              progress=False)
+
+
 def test_a_run_is_kept_only_while_its_start_is_the_policy_it_started_from(tiny, tmp_path):
     """A fine-tune records its start's digest; when the start's directory holds another policy since (a new
     exam there), reusing or resuming the fine-tune is a UsageError, and the run is left as it was."""

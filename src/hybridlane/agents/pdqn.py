@@ -110,6 +110,13 @@ class Critic(nn.Module):
         return nn.Dense(NUM_DECISIONS, name=f"Dense_{self.layers}")(h)
 
 
+class Anchor(NamedTuple):
+    """The networks a fine-tuning run is held near (``agent.anchor_weight``, ``anchor_k_weight``): its start."""
+
+    actor: Any
+    critic: Any
+
+
 class TrainState(NamedTuple):
     """Everything an update changes: online and target networks, both optimiser states."""
 
@@ -202,18 +209,33 @@ class PDQN:
         q_next = self.q_values(state.critic_target, batch["next_obs"], x_next).max(axis=-1)
         return batch["reward"] + self.cfg.gamma * (1.0 - batch["terminated"]) * q_next
 
-    def critic_loss(self, critic_params, state: TrainState, batch: dict) -> jax.Array:
-        """Eq. 26: L(theta) = (Q(s, k, x; theta) - y)^2, averaged over the batch."""
+    def critic_loss(self, critic_params, state: TrainState, batch: dict, anchor: Anchor | None = None) -> jax.Array:
+        """Eq. 26: L(theta) = (Q(s, k, x; theta) - y)^2, averaged over the batch.
+
+        With an ``anchor`` and ``anchor_k_weight`` = mu > 0, DQfD's large-margin loss (Hester et al.
+        2018) towards the anchor's greedy k_0(s) at the batch's states is added:
+        mu x mean [max_k (Q(s, k, x_k(s)) + m [k != k_0]) - Q(s, k_0, x_k0(s))], x the actor's, m = anchor_k_margin.
+        """
         y = jax.lax.stop_gradient(self.target(state, batch))
         q_taken = self.q_taken(critic_params, batch["obs"], batch["params"], batch["k"])  # [B]
-        return jnp.mean((q_taken - y) ** 2)
+        loss = jnp.mean((q_taken - y) ** 2)
+        if anchor is not None and self.cfg.anchor_k_weight > 0:  # a Python branch: none compiles Eq. 26 alone
+            obs = batch["obs"]
+            k_0, _ = self._greedy(anchor.actor, anchor.critic, obs)
+            q = self.q_values(critic_params, obs, jax.lax.stop_gradient(self.parameters(state.actor, obs)))
+            off = 1.0 - jax.nn.one_hot(k_0, NUM_DECISIONS, dtype=q.dtype)
+            margin = jnp.max(q + self.cfg.anchor_k_margin * off, axis=-1) - jnp.take_along_axis(q, k_0[:, None], -1)[:, 0]
+            loss = loss + self.cfg.anchor_k_weight * jnp.mean(margin)
+        return loss
 
-    def actor_loss(self, actor_params, critic_params, batch: dict) -> jax.Array:
+    def actor_loss(self, actor_params, critic_params, batch: dict, anchor: Anchor | None = None) -> jax.Array:
         """Eq. 27: L(omega) = -sum_k Q(s, k, x_k(s; omega); theta), averaged over the batch.
 
         theta is held fixed (stop_gradient): this loss moves only the actor. With
         ``smoothness_temporal`` = lambda_T > 0, CAPS's temporal term (Mysore et al. 2021) is added:
         lambda_T ||u(s) - u(s')||^2 over the non-terminal transitions, u the actor's [-1, 1] output.
+        With an ``anchor`` and ``anchor_weight`` = lambda_A > 0, TD3+BC's behaviour term (Fujimoto and Gu
+        2021) towards the anchor's actor u_0 is added: lambda_A x mean ||u(s) - u_0(s)||^2 (every k's row).
         """
         obs = batch["obs"]
         u = self.actor_net.apply(actor_params, obs / self.obs_scale)  # [B, 3, 2] in [-1, 1]
@@ -225,15 +247,18 @@ class PDQN:
             step_change = jnp.sum((u - u_next) ** 2, axis=(-2, -1))  # [B]
             live = 1.0 - batch["terminated"]  # s' of a terminal transition is never acted in
             loss = loss + self.cfg.smoothness_temporal * jnp.sum(live * step_change) / jnp.maximum(jnp.sum(live), 1.0)
+        if anchor is not None and self.cfg.anchor_weight > 0:
+            u_0 = self.actor_net.apply(anchor.actor, obs / self.obs_scale)
+            loss = loss + self.cfg.anchor_weight * jnp.mean(jnp.sum((u - u_0) ** 2, axis=(-2, -1)))
         return loss
 
     # -- one update (Algorithm 1, lines 10-14), then K of them in one call ----
-    def update(self, state: TrainState, batch: dict) -> tuple[TrainState, dict]:
-        critic_loss, g_critic = jax.value_and_grad(self.critic_loss)(state.critic, state, batch)
+    def update(self, state: TrainState, batch: dict, anchor: Anchor | None = None) -> tuple[TrainState, dict]:
+        critic_loss, g_critic = jax.value_and_grad(self.critic_loss)(state.critic, state, batch, anchor)
         step, critic_opt = self.critic_tx.update(g_critic, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, step)
         # The actor climbs the updated critic (as Bester et al. 2019 do).
-        actor_loss, g_actor = jax.value_and_grad(self.actor_loss)(state.actor, critic, batch)
+        actor_loss, g_actor = jax.value_and_grad(self.actor_loss)(state.actor, critic, batch, anchor)
         step, actor_opt = self.actor_tx.update(g_actor, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, step)
         if self.cfg.actor_delay > 0:  # the critic's warm-up: the actor and its moments wait (a Python branch)
@@ -245,9 +270,9 @@ class PDQN:
         new = TrainState(actor, critic, actor_target, critic_target, actor_opt, critic_opt, state.updates + 1)
         return new, {"critic_loss": critic_loss, "actor_loss": actor_loss}
 
-    def _update_many(self, state: TrainState, batches: dict) -> tuple[TrainState, dict]:
+    def _update_many(self, state: TrainState, batches: dict, anchor: Anchor | None = None) -> tuple[TrainState, dict]:
         """``update`` over the leading axis of ``batches`` ([K, B, ...]) in one lax.scan; mean losses."""
-        state, metrics = jax.lax.scan(self.update, state, batches)
+        state, metrics = jax.lax.scan(lambda st, batch: self.update(st, batch, anchor), state, batches)
         return state, jax.tree.map(jnp.mean, metrics)
 
     # -- acting (Algorithm 1, lines 4-7) --------------------------------------

@@ -81,6 +81,22 @@ class AgentConfig:
             "optimiser as they are: a run that starts from train.init_policy under another reward first learns "
             "that policy's Q before Eq. 27 climbs it; 0 = Algorithm 1",
     )
+    anchor_weight: float = param(
+        0.0, "", "ours: TD3+BC's behaviour term (Fujimoto and Gu 2021); the paper has none", lo=0.0,
+        doc="lambda_A: the actor loss (Eq. 27) plus lambda_A x mean ||u(s) - u_0(s)||^2 at the batch's states, u_0 "
+            "the [-1, 1] output of train.init_policy's actor, so that fine-tuning moves the start's commands only "
+            "where the critic pays for it; needs train.init_policy; 0 = Eq. 27",
+    )
+    anchor_k_weight: float = param(
+        0.0, "", "ours: DQfD's large-margin loss (Hester et al. 2018); the paper has none", lo=0.0,
+        doc="mu: the critic loss (Eq. 26) plus mu x mean [max_k (Q(s, k, x_k) + m [k != k_0]) - Q(s, k_0, x_k0)], "
+            "k_0(s) train.init_policy's greedy lane decision: the critic keeps the start's k unless its TD "
+            "values beat it by more than the margin; needs train.init_policy; 0 = Eq. 26",
+    )
+    anchor_k_margin: float = param(
+        0.05, "", "ours: the margin of tools/s4_clone.py's clones, which fit k the same way", lo=0.0,
+        doc="m of anchor_k_weight's loss, in the critic's units (rewards x reward.training_scale)",
+    )
     scale_inputs: bool = param(
         True, "", "ours",
         doc="divide the 24 inputs by observation.normalisation_scale inside the networks (gaps reach 700 m, "

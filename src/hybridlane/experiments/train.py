@@ -397,6 +397,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     start_digest = None  # train.init_policy: which policy the run started from (run.json; run_finished checks it)
     if tc.init_policy and not resume:
         state, start_digest = _initial_networks(state, cfg, tc.init_policy)
+    anchor = _anchor(cfg, state)
     buffer = ReplayBuffer(cfg.agent.replay_size)
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0}
     if resume:
@@ -563,7 +564,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     counters["pending"] += n_new * ratio
                     while counters["pending"] >= k_calls:
                         rng = np.random.default_rng([seed, 2, counters["update_calls"]])
-                        state, metrics = agent.update_many(state, buffer.sample(rng, cfg.agent.batch_size, k_calls))
+                        state, metrics = agent.update_many(state, buffer.sample(rng, cfg.agent.batch_size, k_calls),
+                                                           anchor)
                         losses.append(metrics)
                         counters["update_calls"] += 1
                         counters["pending"] -= k_calls
@@ -898,6 +900,30 @@ def _initial_networks(state, cfg: Config, spec: str):
 
     state = state._replace(actor=own(actor), critic=own(critic), actor_target=own(actor), critic_target=own(critic))
     return state, policy.digest()
+
+
+def _anchor(cfg: Config, state):
+    """``agent.anchor_weight`` / ``anchor_k_weight``: the start's networks (``train.init_policy``), else None.
+
+    Read from the policy file on a fresh start and on a resume alike (``_check_start`` makes sure that
+    a resumed run's start is still the policy it started from), in the shapes of ``state``'s networks."""
+    ac = cfg.agent
+    if not (ac.anchor_weight > 0 or ac.anchor_k_weight > 0):
+        return None
+    if not cfg.train.init_policy:
+        raise UsageError("agent.anchor_weight and agent.anchor_k_weight hold a run near its start: they need "
+                         "train.init_policy")
+    import jax
+
+    from hybridlane.agents.checkpoint import restore_tree
+    from hybridlane.agents.pdqn import Anchor
+    from hybridlane.agents.policy import load_policy
+
+    spec = cfg.train.init_policy
+    policy = load_policy(spec)
+    actor = restore_tree(state.actor, jax.device_get(policy.actor_params), "the policy's actor", Path(spec))
+    critic = restore_tree(state.critic, jax.device_get(policy.critic_params), "the policy's critic", Path(spec))
+    return Anchor(*(jax.tree.map(jax.numpy.asarray, tree) for tree in (actor, critic)))
 
 
 def _check_start(cfg: Config, digest: str | None, run_dir: Path) -> None:
