@@ -447,6 +447,13 @@ def test_anchor_holds_a_fine_tune_near_its_start_and_needs_one(tiny, tmp_path):
         tuned = leaves(load_policy(str(run / "checkpoint.msgpack")).actor_params)  # the last networks, not the kept
         drift[lam] = sum(float(np.sum((a - b) ** 2)) for a, b in zip(tuned, start))
     assert 0 < drift["100"] < 0.5 * drift["0"]
+    # a resumed anchored run reloads its anchor: the same scalars as the uninterrupted run
+    held = with_overrides(tiny, [f"train.init_policy={first}", "agent.anchor_weight=100", "agent.anchor_k_weight=1",
+                                 "agent.actor_lr=1e-3"])
+    whole = train(held, 1, "mpdqn", 6, tmp_path / "whole", episodes=8, progress=False)
+    half = train(held, 1, "mpdqn", 6, tmp_path / "half", episodes=4, progress=False)
+    half = train(held, 1, "mpdqn", 6, half, episodes=8, resume=True, progress=False)
+    assert scalars(half) == scalars(whole)
     with pytest.raises(UsageError, match="need train.init_policy"):
         train(with_overrides(tiny, ["agent.anchor_k_weight=1"]), 1, "mpdqn", 6, tmp_path / "none", episodes=4,
               progress=False)

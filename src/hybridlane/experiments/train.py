@@ -879,8 +879,9 @@ def _refuse_a_held_run(run_dir: Path) -> None:
         raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --out")
 
 
-def _initial_networks(state, cfg: Config, spec: str):
-    """``train.init_policy``: the training state with the online and target networks of a trained policy."""
+def _policy_networks(state, cfg: Config, spec: str):
+    """A trained policy's actor and critic in the shapes of ``state``'s networks, and its digest; a policy
+    of another algorithm, observation scaling or decision step than ``cfg``'s is a UsageError."""
     import jax
 
     from hybridlane.agents.checkpoint import restore_tree
@@ -895,11 +896,20 @@ def _initial_networks(state, cfg: Config, spec: str):
             raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")
     actor = restore_tree(state.actor, jax.device_get(policy.actor_params), "the policy's actor", Path(spec))
     critic = restore_tree(state.critic, jax.device_get(policy.critic_params), "the policy's critic", Path(spec))
+    return actor, critic, policy.digest()
+
+
+def _initial_networks(state, cfg: Config, spec: str):
+    """``train.init_policy``: the training state with the online and target networks of a trained policy."""
+    import jax
+
+    actor, critic, digest = _policy_networks(state, cfg, spec)
+
     def own(tree):  # the update donates its state: online and target networks must not share buffers
         return jax.tree.map(lambda a: jax.numpy.array(a, copy=True), tree)
 
     state = state._replace(actor=own(actor), critic=own(critic), actor_target=own(actor), critic_target=own(critic))
-    return state, policy.digest()
+    return state, digest
 
 
 def _anchor(cfg: Config, state):
@@ -915,14 +925,9 @@ def _anchor(cfg: Config, state):
                          "train.init_policy")
     import jax
 
-    from hybridlane.agents.checkpoint import restore_tree
     from hybridlane.agents.pdqn import Anchor
-    from hybridlane.agents.policy import load_policy
 
-    spec = cfg.train.init_policy
-    policy = load_policy(spec)
-    actor = restore_tree(state.actor, jax.device_get(policy.actor_params), "the policy's actor", Path(spec))
-    critic = restore_tree(state.critic, jax.device_get(policy.critic_params), "the policy's critic", Path(spec))
+    actor, critic, _ = _policy_networks(state, cfg, cfg.train.init_policy)
     return Anchor(*(jax.tree.map(jax.numpy.asarray, tree) for tree in (actor, critic)))
 
 
