@@ -266,10 +266,10 @@ class Simulation:
             ttc_near, (delta_1, delta_2) = None, self._ttc_thresholds
         rewards.inverse_ttc_rows(block, dist, p.found, delta_1, delta_2, self._vehicle_width, self._ttc_cap,
                                  out=out[7], near=ttc_near, threshold=self._ttc_threshold)
-        ideal_role = np.where(p.lanes[0] == p.target, 0, 2)  # the ideal lane's leader: V1 in it, else V3
-        rewards.time_gap_rows(np.take_along_axis(dist[1], ideal_role[None], 0)[0],
-                              np.take_along_axis(p.found, ideal_role[None], 0)[0], data[3, 0], self._tau,
-                              self._standstill, self._time_gap_tolerance, self._time_gap_cap, out=out[8])
+        in_ideal = p.lanes[0] == p.target  # the ideal lane's leader: V1 in it, else V3
+        rewards.time_gap_rows(np.where(in_ideal, dist[1, 0], dist[1, 2]), np.where(in_ideal, p.found[0], p.found[2]),
+                              data[3, 0], self._tau, self._standstill, self._time_gap_tolerance, self._time_gap_cap,
+                              out=out[8])
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""

@@ -240,12 +240,14 @@ def time_gap_rows(gap, counts, vy0, tau: float, standstill: float, tolerance: fl
     """The time-gap term with the constants unpacked (see ``time_gap``); ``counts`` [E] is "the ideal
     lane has a leader". A stopped ego (v_y0 <= 0) has an unbounded time gap: the cap."""
     moving = np.greater(vy0, 0.0)
-    err = np.divide(np.subtract(gap, standstill), np.multiply(tau, np.where(moving, vy0, 1.0)))
+    err = np.subtract(gap, standstill)
+    err /= np.multiply(tau, np.where(moving, vy0, 1.0))
     err -= 1.0
     np.abs(err, out=err)
     err -= tolerance
+    np.maximum(err, 0.0, out=err)
+    np.minimum(err, cap, out=err)
     np.copyto(err, cap, where=~moving)
-    np.clip(err, 0.0, cap, out=err)
     err *= counts
     return np.negative(err, out=out)
 
