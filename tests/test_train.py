@@ -849,3 +849,27 @@ def test_a_fine_tune_keeps_its_starting_policy_unless_a_check_beats_it(tiny, tmp
     assert [c["episode"] for c in doc["candidates"]] == [8, 0]
     assert doc["policy_episode"] == 0  # the exam scores the candidates in that order: the start's is higher
     assert sorted(p.name for p in (exam / "candidates").iterdir()) == ["check-000000.msgpack", "check-000008.msgpack"]
+
+
+def test_evaluate_takes_a_runs_final_stage(tiny, tmp_path, capsys):
+    """A run directory with refine stages evaluates as its final stage's policy (evaluate.final_policy); the
+    first stage's is RUN/policy.msgpack; a run whose stage has not started is its own."""
+    import shutil
+
+    from hybridlane.cli import main as cli_main
+    from hybridlane.experiments.evaluate import final_policy
+    from hybridlane.experiments.train import train_and_refine
+
+    run = tmp_path / "run"
+    final = train_and_refine(with_overrides(tiny, ["refine.inverse_ttc_episodes=4"]), 1, "mpdqn", 5, run, episodes=4,
+                             progress=False)
+    assert final == run / "refine-inverse-ttc"
+    assert final_policy(str(run)) == str(final)
+    assert final_policy(str(final)) == str(final)
+    assert final_policy(str(run / "policy.msgpack")) == str(run / "policy.msgpack")
+    assert final_policy("pretrained:s1") == "pretrained:s1"
+    assert cli_main(["evaluate", "--policy", str(run), "--episodes", "1", "--out", str(tmp_path / "eval"),
+                     "--no-progress"]) == 0
+    assert f"evaluating its final one, {final}" in capsys.readouterr().err
+    shutil.rmtree(final)
+    assert final_policy(str(run)) == str(run)

@@ -63,12 +63,32 @@ class EvaluationResult:
 # -- controllers ---------------------------------------------------------------------------------
 def make_controller(spec: str, scenario: int, config: Config):
     """``mobil-idm`` (the Sec. 4.2 baseline, built for ``config``), or any spec
-    ``hybridlane.agents.load_policy`` takes (run directory, checkpoint, ``pretrained:sN``)."""
+    ``hybridlane.agents.load_policy`` takes (run directory, checkpoint, ``pretrained:sN``).
+    A run directory with refine stages gives its final policy (``final_policy``)."""
     if spec == "mobil-idm":
         from hybridlane.baselines import MobilIdmController
 
         return MobilIdmController(config)
-    return _load_policy(spec)
+    return _load_policy(final_policy(spec))
+
+
+def final_policy(spec: str) -> str:
+    """The run's final policy for a run directory whose config (``config.toml``) has refine stages: the
+    last stage's directory (``train.final_run_dir``) once that stage holds a policy. Anything else, and a
+    run whose stages have not started, is returned as given; ``RUN/policy.msgpack`` names the first
+    stage's policy itself."""
+    path = Path(spec)
+    if not (path.is_dir() and (path / "config.toml").is_file()):
+        return spec
+    from hybridlane.config import ConfigError, load_config
+    from hybridlane.agents.checkpoint import POLICY_NAME
+    from hybridlane.experiments.train import final_run_dir
+
+    try:
+        final = final_run_dir(load_config(path / "config.toml"), path)
+    except ConfigError:  # load_policy reads the run's own policy, and says what is wrong with it
+        return spec
+    return str(final) if final != path and (final / POLICY_NAME).is_file() else spec
 
 
 def _load_policy(spec: str):
@@ -365,6 +385,9 @@ def run(args) -> int:
     user_config = args.config is not None or args.preset is not None
     cfg = load_config(args.config, args.preset)
     if args.policy is not None:
+        if final_policy(args.policy) != args.policy:
+            print(f"{args.policy} has refine stages: evaluating its final one, {final_policy(args.policy)} "
+                  f"({Path(args.policy) / 'policy.msgpack'} is the first stage's)", file=sys.stderr)
         controller = make_controller(args.policy, scenario or 0, cfg)
         if not user_config:
             cfg = trained_config(controller, cfg)  # evaluate under the configuration it was trained with
