@@ -80,8 +80,8 @@ def final_policy(spec: str) -> str:
     path = Path(spec)
     if not (path.is_dir() and (path / "config.toml").is_file()):
         return spec
-    from hybridlane.config import ConfigError, load_config
     from hybridlane.agents.checkpoint import POLICY_NAME
+    from hybridlane.config import ConfigError, load_config
     from hybridlane.experiments.train import final_run_dir
 
     try:
@@ -385,10 +385,11 @@ def run(args) -> int:
     user_config = args.config is not None or args.preset is not None
     cfg = load_config(args.config, args.preset)
     if args.policy is not None:
-        if final_policy(args.policy) != args.policy:
-            print(f"{args.policy} has refine stages: evaluating its final one, {final_policy(args.policy)} "
+        final = final_policy(args.policy)
+        if final != args.policy:
+            print(f"{args.policy} has refine stages: evaluating its final one, {final} "
                   f"({Path(args.policy) / 'policy.msgpack'} is the first stage's)", file=sys.stderr)
-        controller = make_controller(args.policy, scenario or 0, cfg)
+        controller = make_controller(final, scenario or 0, cfg)
         if not user_config:
             cfg = trained_config(controller, cfg)  # evaluate under the configuration it was trained with
         if scenario is None:
