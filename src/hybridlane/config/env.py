@@ -38,6 +38,21 @@ class DynamicsConfig:
     lateral_accel_bound: float = param(0.3, "m/s^2", "Table 2, a_x^b", lo=0.0, lo_open=True)
     longitudinal_accel_bound: float = param(3.0, "m/s^2", "Table 2, a_y^b", lo=0.0, lo_open=True)
     keep_lane_tolerance: float = param(0.01, "m/s^2", "Table 2, epsilon (Table 1 ranges)", lo=0.0)
+    shield_inverse_ttc: float = param(
+        0.0, "1/s", "ours (the paper has no safety filter)", lo=0.0,
+        doc="a safety filter (sim/shield.py): caps the ego's accelerations each decision so that Eq. 30's "
+            "inverse TTC to each car it closes on, predicted to the decision's end, is at most this; 0 is off "
+            "(the paper)",
+    )
+    shield_delta_1_margin: float = param(
+        0.3, "m", "ours", lo=0.0,
+        doc="the filter's longitudinal case reaches |dx| < delta_1 + this, so a car the ego is moving "
+            "behind counts before Eq. 30 does",
+    )
+    shield_delta_2_margin: float = param(
+        2.0, "m", "ours", lo=0.0,
+        doc="the filter's lateral case reaches |dy| < delta_2 + this (as the delta_1 margin)",
+    )
 
 
 @dataclass(frozen=True)

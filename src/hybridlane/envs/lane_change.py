@@ -13,7 +13,9 @@ the range that ``k`` allows (Table 1) are projected into it and ``info`` says so
   and ``comfort`` (ours, -(a_x^2 + a_y^2) of the ego; weight ``reward.weights.comfort``: 0 in ``paper``, 0.3 in ``default``);
 - ``terminal_penalty`` and ``reward_total`` (weighted total of Eq. 19 plus penalty, raw units);
 - ``collision``, ``boundary_exit``, ``end_of_section``, ``time_limit`` (bools);
-- ``action_projected`` (bool) and ``applied_action`` ((a_x, a_y) after projection);
+- ``action_projected`` (bool) and ``applied_action`` ((a_x, a_y) after projection and, with
+  ``dynamics.shield_inverse_ttc`` > 0, the safety filter of sim/shield.py); with the filter on,
+  ``action_shielded`` (bool: the filter changed the action);
 - ``vehicles``: the raw state of every vehicle at every physics step of this decision:
   ``t`` [n], and ``x``, ``y``, ``vx``, ``vy``, ``ax``, ``ay``, ``lane`` [n, N] (vehicle 0 is the ego).
 """
@@ -122,6 +124,7 @@ class LaneChangeEnv(gym.Env):
             "time_limit": r.time_limit.item(),
             "action_projected": r.projected.item(),
             "applied_action": r.applied[0],
+            **({} if r.shielded is None else {"action_shielded": r.shielded.item()}),
             "vehicles": {key: v[:, 0] for key, v in r.trajectory.items()},
         }
         return r.obs[0], r.reward.item(), r.terminated.item(), r.truncated.item(), info

@@ -90,6 +90,8 @@ class LaneChangeVectorEnv(VectorEnv):
             "time_limit": r.time_limit,
             "action_projected": r.projected,
         }
+        if r.shielded is not None:
+            info["action_shielded"] = r.shielded
         done = r.terminated | r.truncated
         obs = r.obs
         if done.any():

@@ -31,6 +31,7 @@ from hybridlane.sim.kinematics import integrate_rows, speed_bounds
 from hybridlane.sim.neighbours import ideal_lane_rows, role_keys, role_rows
 from hybridlane.sim.observation import (OBSERVATION_SIZE, assemble_rows, neighbour_rows, normalisation_scale,
                                         road_rows, sentinel_table)
+from hybridlane.sim.shield import InverseTTCShield
 from hybridlane.sim.scenarios import AccelerationProfile, Scenario, initial_state, perturbation_size
 from hybridlane.sim.traffic import ScriptedTraffic
 
@@ -65,9 +66,10 @@ class StepResult:
     end_of_section: np.ndarray  # [E] bool
     time_limit: np.ndarray  # [E] bool
     projected: np.ndarray  # [E] bool: the parameters were clipped into k's range
-    applied: np.ndarray  # [E, 2] (a_x, a_y) after projection
+    applied: np.ndarray  # [E, 2] (a_x, a_y) after projection (and the safety filter, if on)
     substeps: np.ndarray  # [E] physics steps simulated (fewer when the episode ended early)
     trajectory: dict[str, np.ndarray] = field(default_factory=dict)  # [n_sub, E, N] per key, if recorded
+    shielded: np.ndarray | None = None  # [E] bool: the safety filter changed the action (None: it is off)
 
 
 class _Percept:
@@ -104,6 +106,7 @@ class Simulation:
         self._fused = fused
         self.backend = "numpy" if fused is None else "numba"
         self._low, self._high = parameter_bounds(cfg.dynamics)
+        self._shield = InverseTTCShield(cfg) if cfg.dynamics.shield_inverse_ttc > 0 else None
         self._speed_bounds = speed_bounds(cfg.dynamics)
         self._weights = rewards.weight_vector(cfg)
         nonzero = np.flatnonzero(self._weights)  # a weight of 0 adds nothing
@@ -273,8 +276,20 @@ class Simulation:
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""
+        shielded = None
+        if self._shield is not None:  # after Table 1's projection; the kernel's own projection is then a no-op
+            applied, projected = project_action(np.asarray(k, np.int64), np.asarray(params, float), self._low,
+                                                self._high)
+            k, params, shielded = self._shield(np.asarray(k, np.int64), applied, self.state.data)
         if self._fused is not None:
-            return self._step_fused(k, params, record)
+            result = self._step_fused(k, params, record)
+        else:
+            result = self._step_numpy(k, params, record)
+        if shielded is not None:
+            result.projected, result.shielded = projected, shielded
+        return result
+
+    def _step_numpy(self, k: np.ndarray, params: np.ndarray, record: bool) -> StepResult:
         e = self.num_envs
         applied, projected = project_action(k, params, self._low, self._high)
         terms = np.empty((NUM_TERMS, e))
