@@ -196,3 +196,14 @@ def test_trained_config_is_the_policys_own_else_the_fallback():
     assert ev.trained_config(MobilIdmController(preset("paper")), fallback) is fallback  # MOBIL+IDM was not trained
     policy = ev.make_controller("pretrained:s1", 1, fallback)
     assert ev.trained_config(policy, fallback) is policy.config and policy.config.reward.tau == 2.0
+
+
+def test_the_reference_runs_without_the_safety_filter():
+    shielded = with_overrides(CFG, ["dynamics.shield_inverse_ttc=0.05", "reward.tau=1.5"])
+    ref = ev.reference_config(shielded)
+    assert ref.dynamics.shield_inverse_ttc == 0 and ref.reward.tau == 1.5  # only the filter goes
+    assert ev.reference_config(CFG) is CFG
+    # The filter changes what MOBIL+IDM does when it is asked for (hybridlane evaluate --controller ... --set)
+    plain = ev.evaluate(MobilIdmController(CFG), 1, 2, 0, CFG, progress=False)
+    filtered = ev.evaluate(MobilIdmController(shielded), 1, 2, 0, shielded, progress=False)
+    assert filtered.summary["metrics"]["max_inverse_ttc"]["mean"] < plain.summary["metrics"]["max_inverse_ttc"]["mean"]

@@ -575,6 +575,9 @@ def test_check_baseline_is_mobil_idm_at_its_own_decision_step():
     assert got["comfort"] == pytest.approx(np.mean([metrics.comfort(t) for t in tables]), rel=1e-12)
     assert got["max_inverse_ttc"] == pytest.approx(np.mean([metrics.max_inverse_ttc(t, paper) for t in tables]), rel=1e-12)
     assert 0.05 < got["max_inverse_ttc"] < 0.5 and got["comfort"] > 0.05
+    # A run with the safety filter compares itself with MOBIL+IDM as Sec. 4.2 has it, unfiltered.
+    shielded = with_overrides(cfg, ["dynamics.shield_inverse_ttc=0.05"])
+    assert check_baseline(1, shielded, seeds, perturb) == got
 
 
 def test_margin_measures_comfort_scores_checks_and_the_exam_on_c_alone(tiny, tmp_path):

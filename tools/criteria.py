@@ -5,7 +5,8 @@
 POLICY is anything ``hybridlane evaluate --policy`` takes (a run directory, a checkpoint,
 ``pretrained:sN``). Both controllers run the unperturbed episode and the same N perturbed
 ones under the policy's own config (as ``hybridlane evaluate --policy``); prints a markdown
-table: per criterion, the episodes that pass, whether it holds, and the numbers.
+table: per criterion, the episodes that pass, whether it holds, and the numbers. MOBIL+IDM runs
+without a safety filter the policy's config may have (``evaluate.reference_config``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import sys
 
 from hybridlane.config import preset
 from hybridlane.experiments.criteria import check_criteria, details_table
-from hybridlane.experiments.evaluate import evaluate, make_controller, trained_config
+from hybridlane.experiments.evaluate import evaluate, make_controller, reference_config, trained_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,8 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     policy = make_controller(args.policy, args.scenario, preset("default"))
     cfg = trained_config(policy, preset("default"))
     runs = {}
-    for name, controller in (("policy", policy), ("mobil-idm", make_controller("mobil-idm", args.scenario, cfg))):
-        runs[name] = evaluate(controller, args.scenario, args.episodes, args.seed, cfg, progress=not args.no_progress,
+    for name, controller, own in (("policy", policy, cfg),
+                                  ("mobil-idm", make_controller("mobil-idm", args.scenario, cfg), reference_config(cfg))):
+        runs[name] = evaluate(controller, args.scenario, args.episodes, args.seed, own, progress=not args.no_progress,
                               keep_tables=True, name=args.policy if name == "policy" else name)
     result = check_criteria(runs["policy"], runs["mobil-idm"], args.scenario, runs["policy"].config)
     print(f"{args.policy}, scenario {args.scenario}: the unperturbed episode and {args.episodes} perturbed "

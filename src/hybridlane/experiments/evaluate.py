@@ -118,6 +118,16 @@ def trained_config(controller, fallback: Config) -> Config:
     return own if isinstance(own, Config) else fallback
 
 
+def reference_config(config: Config) -> Config:
+    """The configuration MOBIL+IDM runs under wherever a policy is compared with it (criterion 6, Table 4,
+    the training checks and exams): ``config`` without the safety filter (``dynamics.shield_inverse_ttc``),
+    which Sec. 4.2's baseline does not have. ``hybridlane evaluate --controller mobil-idm`` alone takes
+    the configuration it is given."""
+    if config.dynamics.shield_inverse_ttc == 0:
+        return config
+    return with_overrides(config, ["dynamics.shield_inverse_ttc=0"])
+
+
 def evaluation_config(controller, config: Config) -> Config:
     """``config`` with the controller's decision step (contract 1), if it names one."""
     steps = getattr(controller, "decision_steps", None)

@@ -88,7 +88,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
     """Run the plan into ``out``; returns {"rows", "figures", "animations", "report"}."""
     from hybridlane.experiments.animation import make_animations
     from hybridlane.experiments.criteria import attach_checks, check_criteria
-    from hybridlane.experiments.evaluate import evaluate, make_controller, write_evaluation
+    from hybridlane.experiments.evaluate import evaluate, make_controller, reference_config, write_evaluation
     from hybridlane.experiments.plots import make_figures
     from hybridlane.experiments.report import table4_rows, write_report, write_table4
 
@@ -155,7 +155,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
     for i, (lab, scenario, seed, spec) in enumerate(jobs, 1):
         _stage(f"evaluate {i}/{len(jobs)}: scenario {scenario}, {lab}" + (f", seed {seed}" if lab != "mobil-idm" else ""))
         controller = make_controller(spec, scenario, baseline_cfg)
-        cfg = getattr(controller, "config", baseline_cfg)
+        cfg = reference_config(baseline_cfg) if lab == "mobil-idm" else getattr(controller, "config", baseline_cfg)
         configs.setdefault(lab, cfg)
         result = evaluate(controller, scenario, plan.eval_episodes, plan.eval_seed, cfg, progress=progress,
                           keep_tables=True)

@@ -155,12 +155,14 @@ def criteria_check(controller, scenario: int, cfg: Config, seeds: list[int], per
 
 def check_baseline(scenario: int, cfg: Config, seeds: list[int], perturb: list[bool]) -> dict[str, float]:
     """MOBIL+IDM's mean comfort C (Eq. 29) and mean maximum inverse TTC (Eq. 30) on the check's starts:
-    criterion 6's reference, measured once per run for ``train.check_success = "criteria"``."""
+    criterion 6's reference, measured once per run for ``train.check_success = "criteria"`` (without the
+    run's safety filter, if it has one: ``evaluate.reference_config``)."""
     from hybridlane.baselines import MobilIdmController
-    from hybridlane.experiments.evaluate import evaluation_config
+    from hybridlane.experiments.evaluate import evaluation_config, reference_config
     from hybridlane.experiments.metrics import comfort, max_inverse_ttc
     from hybridlane.experiments.record import record_batch
 
+    cfg = reference_config(cfg)
     mobil = MobilIdmController(cfg)
     base_cfg = evaluation_config(mobil, cfg)
     tables = record_batch(base_cfg, scenario, mobil, seeds, perturb)
