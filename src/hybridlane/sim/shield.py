@@ -4,7 +4,7 @@ With ``dynamics.shield_inverse_ttc`` = theta > 0 the simulation caps the ego's a
 once per decision and after Table 1's projection, so that the inverse TTC of Eq. 30 to every other
 vehicle, predicted to the end of the decision (h = decision_steps x dt) with that vehicle's current
 acceleration held, is at most theta at each of its physics steps. Each axis is a barrier ``closing <= theta x gap`` on the ratio
-of Eq. 30 (Ames et al. 2019 call such a one-step condition a discrete control barrier function):
+of Eq. 30, a discrete-time control barrier function with decay rate 1 (Agrawal and Sreenath 2017):
 
 - longitudinal (a_y), against each vehicle *ahead* (dy < 0) with ``|dx| < delta_1 + margin``:
   with gap g = |dy| and closing speed s, constant accelerations give, a time tau later,
