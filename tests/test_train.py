@@ -648,6 +648,10 @@ def test_refine_stages_of_a_config():
     wide = with_overrides(cfg, ["refine.perturb_scale=2"])
     (_, w1, _), (_, w2, _) = refine_stages(wide)
     assert (w1.train.perturb_scale, w2.train.perturb_scale, wide.train.perturb_scale) == (1.0, 2.0, 1.0)
+    shielded = with_overrides(cfg, ["refine.shield_inverse_ttc=0.09"])
+    (_, f1, _), (_, f2, _) = refine_stages(shielded)
+    assert (f1.dynamics.shield_inverse_ttc, f2.dynamics.shield_inverse_ttc) == (0.0, 0.09)
+    assert shielded.dynamics.shield_inverse_ttc == 0.0  # the training before the stages has no filter
     held = with_overrides(cfg, ["refine.car_following_scale=4", "reward.weights.car_following=0.5"])
     (_, h1, _), (_, h2, _) = refine_stages(held)
     assert (h1.reward.weights.car_following, h2.reward.weights.car_following) == (0.5, 2.0)

@@ -245,6 +245,11 @@ class RefineConfig:
         doc="train.perturb_scale in the inverse-TTC stages: their candidates pass about 99% of the exam's "
             "starts at best, and the evaluation needs all",
     )
+    shield_inverse_ttc: float = param(
+        0.0, "1/s", "ours (docs/agent.md, session 15)", lo=0.0,
+        doc="dynamics.shield_inverse_ttc (the safety filter, sim/shield.py) in the inverse-TTC stages, which "
+            "then learn with it; 0 = the run's own (off in both presets)",
+    )
     car_following_scale: float = param(
         1.0, "", "ours (docs/agent.md, session 10)", lo=0.0,
         doc="reward.weights.car_following (R3, Eq. 14) times this in the inverse-TTC stage: the hinge pays for "

@@ -634,7 +634,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
-    in the inverse-TTC stage, margins, R3's and R4's scales and the training starts' perturbation scale),
+    in the inverse-TTC stage, margins, R3's and R4's scales, the training starts' perturbation scale and
+    the safety filter),
     ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
     ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
     inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
@@ -655,7 +656,9 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
             base.train.margin_measures if r.comfort_stage_margin == "both" else r.comfort_stage_margin)))
     weights = comfort.reward.weights
     hinge = dataclasses.replace(comfort, train=dataclasses.replace(
-        base.train, perturb_scale=base.train.perturb_scale * r.perturb_scale), reward=dataclasses.replace(
+        base.train, perturb_scale=base.train.perturb_scale * r.perturb_scale), dynamics=dataclasses.replace(
+        comfort.dynamics, shield_inverse_ttc=r.shield_inverse_ttc or comfort.dynamics.shield_inverse_ttc),
+        reward=dataclasses.replace(
         comfort.reward, inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
         inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
         weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
