@@ -174,7 +174,8 @@ def test_refine_stages_are_trained_reused_and_evaluated(tmp_path, capsys, monkey
     out = tmp_path / "refined"
     argv = ["reproduce", "--out", str(out), "--scenarios", "1", "--presets", "default", "--episodes", "2",
             "--eval-episodes", "1", "--jobs", "1", "--no-progress",
-            "--set", "refine.comfort_episodes=2", "--set", "refine.inverse_ttc_episodes=3"]
+            "--set", "refine.comfort_episodes=2", "--set", "refine.inverse_ttc_episodes=3",
+            "--set", "refine.shield_inverse_ttc=0.09"]
     assert main(argv) == 0
     run = out / "runs" / "s1-mpdqn-default-seed0"
     assert len(_returns(run / "refine-comfort")) == 2 and len(_returns(run / "refine-inverse-ttc")) == 3
@@ -188,6 +189,10 @@ def test_refine_stages_are_trained_reused_and_evaluated(tmp_path, capsys, monkey
     assert f"| {kept['exam_successes']}/{exam['exam_episodes']} |" in row
     assert f"{kept['exam_comfort']:.3f} ({exam['baseline']['comfort']:.3f})" in row
     assert sum(line.startswith("| s1 MP-DQN") for line in report.splitlines()) == 2  # comfort, inverse-ttc
+    # the last stage learnt and is evaluated with the safety filter, MOBIL+IDM without it, and the report says so
+    note = next(line for line in report.splitlines() if line.startswith("**Safety filter.**"))
+    assert "MP-DQN" in note and "(theta = 0.09 1/s)" in note and "MOBIL+IDM ran without it" in note
+    assert "MOBIL+IDM (theta" not in note
     capsys.readouterr()
     before = (run / "refine-inverse-ttc" / "scalars.csv").stat().st_mtime_ns
     assert main(argv) == 0

@@ -149,6 +149,7 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
     baseline_cfg = _config("default", plan.overrides)
     configs.setdefault("mobil-idm", baseline_cfg)
     results: dict[tuple[str, int], list[Any]] = {}
+    filtered: dict[str, float] = {}  # controllers evaluated with the safety filter: label -> theta (1/s)
     criteria: list[dict[str, Any]] = []  # each agent's issue-4 criteria against MOBIL+IDM (evaluated first)
     jobs = [("mobil-idm", s, 0, "mobil-idm") for s in plan.scenarios] + [
         (lab, s, seed, spec) for (lab, s, seed), spec in policies.items()]
@@ -157,6 +158,8 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         controller = make_controller(spec, scenario, baseline_cfg)
         cfg = reference_config(baseline_cfg) if lab == "mobil-idm" else getattr(controller, "config", baseline_cfg)
         configs.setdefault(lab, cfg)
+        if cfg.dynamics.shield_inverse_ttc > 0:
+            filtered.setdefault(lab, cfg.dynamics.shield_inverse_ttc)
         result = evaluate(controller, scenario, plan.eval_episodes, plan.eval_seed, cfg, progress=progress,
                           keep_tables=True)
         attach_checks(result, scenario)  # then keeps only the unperturbed episode's table
@@ -191,10 +194,23 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         wall_times=wall,
         quick=plan.quick, quick_note=quick_note, paper_preset_confirmation=_paper_preset_text(rows), criteria=criteria,
         command=" ".join(["hybridlane", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("hybridlane") else None,
-        notes=[] if plan.pretrained else [_episodes_note(out, plan), *_stages_note(out, plan)],
+        notes=[*_filter_note(filtered), *([] if plan.pretrained else [_episodes_note(out, plan), *_stages_note(out, plan)])],
     )
     (out / "reproduce.json").write_text(json.dumps({"wall_times": wall, "plan": _plan_dict(plan)}, indent=2))
     return {"rows": rows, "figures": figures, "animations": animations, "report": report}
+
+
+def _filter_note(filtered: dict[str, float]) -> list[str]:
+    """A note naming the controllers evaluated with the safety filter (label -> ``dynamics.shield_inverse_ttc``)."""
+    from hybridlane.experiments.report import display_name
+
+    if not filtered:
+        return []
+    named = ", ".join(f"{display_name(lab)} (theta = {theta:g} 1/s)" for lab, theta in filtered.items())
+    return [f"**Safety filter.** {named} ran with the safety filter on (`dynamics.shield_inverse_ttc`, sim/shield.py; "
+            "ours, not the paper's), which caps the ego's accelerations so that the inverse TTC to each car it "
+            "closes on stays at most theta. Their inverse TTC is the filter's bound, not the policy's alone. "
+            "MOBIL+IDM ran without it, as Sec. 4.2 has it (docs/agent.md, session 15)."]
 
 
 def _episodes_note(out: Path, plan: Plan) -> str:
