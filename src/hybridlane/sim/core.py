@@ -31,8 +31,8 @@ from hybridlane.sim.kinematics import integrate_rows, speed_bounds
 from hybridlane.sim.neighbours import ideal_lane_rows, role_keys, role_rows
 from hybridlane.sim.observation import (OBSERVATION_SIZE, assemble_rows, neighbour_rows, normalisation_scale,
                                         road_rows, sentinel_table)
-from hybridlane.sim.shield import InverseTTCShield
 from hybridlane.sim.scenarios import AccelerationProfile, Scenario, initial_state, perturbation_size
+from hybridlane.sim.shield import InverseTTCShield
 from hybridlane.sim.traffic import ScriptedTraffic
 
 NUM_TERMS = len(rewards.TERM_NAMES)
