@@ -865,7 +865,7 @@ def test_evaluate_takes_a_runs_final_stage(tiny, tmp_path, capsys):
 
     from hybridlane.cli import main as cli_main
     from hybridlane.experiments.evaluate import final_policy
-    from hybridlane.experiments.train import train_and_refine
+    from hybridlane.experiments.train import episodes_done, train_and_refine
 
     run = tmp_path / "run"
     final = train_and_refine(with_overrides(tiny, ["refine.inverse_ttc_episodes=4"]), 1, "mpdqn", 5, run, episodes=4,
@@ -880,3 +880,11 @@ def test_evaluate_takes_a_runs_final_stage(tiny, tmp_path, capsys):
     assert f"evaluating its final one, {final}" in capsys.readouterr().err
     shutil.rmtree(final)
     assert final_policy(str(run)) == str(run)
+    # A finished run reused under stages it was not trained with (reproduce reuses trainings): its
+    # config.toml then names them, so the run directory still means the final stage.
+    plain = tmp_path / "plain"
+    train_and_refine(tiny, 1, "mpdqn", 5, plain, episodes=4, progress=False)
+    assert final_policy(str(plain)) == str(plain)
+    staged = train_and_refine(with_overrides(tiny, ["refine.inverse_ttc_episodes=4"]), 1, "mpdqn", 5, plain,
+                              episodes=4, resume=True, progress=False)
+    assert episodes_done(plain) == 4 and final_policy(str(plain)) == str(staged) == str(plain / "refine-inverse-ttc")

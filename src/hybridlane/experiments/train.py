@@ -815,6 +815,8 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
         config = curriculum_config(config, start)
     if not (resume and run_finished(config, run_dir, total)):
         train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
+    else:  # reused (no learning difference): its config.toml names the stages now chained to it (final_policy)
+        _record_config(run_dir, config)
     previous = run_dir
     for where, stage_cfg, n in _stage_chain(config, run_dir):
         if not run_finished(stage_cfg, where, n):
@@ -823,6 +825,20 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
             train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
         previous = where
     return previous
+
+
+def _record_config(run_dir: Path, config: Config) -> None:
+    """Write ``config`` as ``run_dir``'s config.toml where it differs, as a resumed ``train`` does."""
+    from hybridlane.agents.checkpoint import atomic_write_bytes
+
+    text = to_toml(config)
+    path = run_dir / "config.toml"
+    try:
+        if path.read_text() == text:
+            return
+    except OSError:
+        pass
+    atomic_write_bytes(path, text.encode())
 
 
 def _stage_chain(config: Config, run_dir: Path):
