@@ -147,3 +147,23 @@ def test_the_vector_env_reports_what_the_filter_changed():
     k = np.full(3, KEEP_LANE)
     _, _, _, _, info = vec.step((k, np.tile(np.array([0.0, 3.0], np.float32), (3, 1))))
     assert info["action_shielded"].shape == (3,) and info["action_shielded"].dtype == bool
+
+
+def test_the_compiled_filter_is_the_numpy_one_bit_for_bit():
+    fused = pytest.importorskip("hybridlane.sim.fused")
+    sh = _shield()
+    rng = np.random.default_rng(7)
+    e, n = 500, 5
+    data = np.empty((6, n, e))
+    data[0] = rng.choice([1.875, 5.625], (n, e)) + rng.normal(0, 0.8, (n, e))  # x, m
+    data[1] = rng.uniform(-40, 40, (n, e))  # y, m
+    data[2] = rng.normal(0, 0.4, (n, e))  # vx, m/s
+    data[3] = rng.uniform(0, 20, (n, e))  # vy, m/s
+    data[4] = rng.normal(0, 0.1, (n, e))
+    data[5] = rng.normal(0, 1, (n, e))
+    k = rng.integers(0, 3, e)
+    applied = np.column_stack((rng.uniform(-0.3, 0.3, e), rng.uniform(-3, 3, e)))
+    want, got = sh(k, applied, data), fused.shield(sh, k, applied, data)
+    for a, b in zip(want, got):
+        np.testing.assert_array_equal(a, b)
+    assert 50 < want[2].sum() < e  # the filter acted in some of them and not in all

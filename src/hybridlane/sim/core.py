@@ -19,6 +19,7 @@ with bit-identical results and without NumPy's per-call cost; ``backend`` choose
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,7 +107,10 @@ class Simulation:
         self._fused = fused
         self.backend = "numpy" if fused is None else "numba"
         self._low, self._high = parameter_bounds(cfg.dynamics)
-        self._shield = InverseTTCShield(cfg) if cfg.dynamics.shield_inverse_ttc > 0 else None
+        self._shield = None  # the safety filter (sim/shield.py), compiled on the numba backend
+        if cfg.dynamics.shield_inverse_ttc > 0:
+            shield = InverseTTCShield(cfg)
+            self._shield = shield if fused is None else functools.partial(fused.shield, shield)
         self._speed_bounds = speed_bounds(cfg.dynamics)
         self._weights = rewards.weight_vector(cfg)
         nonzero = np.flatnonzero(self._weights)  # a weight of 0 adds nothing

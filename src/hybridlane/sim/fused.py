@@ -418,3 +418,61 @@ def finish_log_terms(lg, lmask, cf, ci, fo, bo, io, t):
             r2_total = r2 if i == 0 else r2_total + r2
         fo[F_TERMS, e], fo[F_TERMS + 1, e] = r1_total, r2_total
         _finish(e, fo, bo, cf, ci, t)
+
+
+# -- the safety filter (sim/shield.py), compiled ------------------------------------------------
+@_jit
+def _shield_slack(theta, gap, closing, taus, dens):
+    """InverseTTCShield._slack for one pair: the smallest bound over the decision's physics steps."""
+    best = np.inf
+    for j in range(taus.shape[0]):
+        v = (theta * (gap - closing * taus[j]) - closing) / dens[j]
+        if v < best:
+            best = v
+    return best
+
+
+@_jit
+def shield_kernel(k, applied, data, theta, taus, dens, lon_reach, lat_reach, width, ax_bound, ay_bound, eps,
+                  k_out, out, shielded):
+    """``InverseTTCShield.__call__`` with loops: k [E], applied [E, 2], data [6, N, E] -> k_out, out, shielded."""
+    n_env, n_veh = applied.shape[0], data.shape[1]
+    for e in range(n_env):
+        cap, upper, lower = np.inf, np.inf, -np.inf
+        for i in range(1, n_veh):
+            dx = data[0, 0, e] - data[0, i, e]
+            dy = data[1, 0, e] - data[1, i, e]
+            if dy < 0 and abs(dx) < lon_reach:
+                c = data[5, i, e] + _shield_slack(theta, -dy, data[3, 0, e] - data[3, i, e], taus, dens)
+                if c < cap:
+                    cap = c
+            if abs(dy) < lat_reach and abs(dx) >= width:
+                closing = -np.sign(dx) * (data[2, 0, e] - data[2, i, e])
+                gain = _shield_slack(theta, abs(dx), closing, taus, dens)
+                if dx < 0:
+                    u = data[4, i, e] + gain
+                    if u < upper:
+                        upper = u
+                elif dx > 0:
+                    lo = data[4, i, e] - gain
+                    if lo > lower:
+                        lower = lo
+        ay = min(applied[e, 1], cap)
+        out[e, 1] = min(max(ay, -ay_bound), ay_bound)
+        ax = min(max(applied[e, 0], lower), upper)
+        out[e, 0] = min(max(ax, -ax_bound), ax_bound)
+        shielded[e] = out[e, 0] != applied[e, 0] or out[e, 1] != applied[e, 1]
+        if out[e, 0] != applied[e, 0]:
+            k_out[e] = 2 if out[e, 0] > eps else (0 if out[e, 0] < -eps else 1)
+        else:
+            k_out[e] = k[e]
+
+
+def shield(sh, k: np.ndarray, applied: np.ndarray, data: np.ndarray):
+    """``sh(k, applied, data)`` (an ``InverseTTCShield``) on the compiled kernel, bit for bit."""
+    e = applied.shape[0]
+    k_out, out, shielded = np.empty(e, np.int64), np.empty((e, 2)), np.empty(e, bool)
+    shield_kernel(np.ascontiguousarray(k, np.int64), np.ascontiguousarray(applied, np.float64), data, sh.theta,
+                  sh.taus, sh.dens, sh.lon_reach, sh.lat_reach, sh.width, sh.ax_bound, sh.ay_bound, sh.eps,
+                  k_out, out, shielded)
+    return k_out, out, shielded

@@ -20,6 +20,9 @@ remedy, speeding up, would push it into whatever is ahead. Where a bound is out 
 range the acceleration stops at the range's edge (the barrier is then broken for this decision).
 A changed a_x gets the lane decision k that Table 1 gives its sign, so no projection undoes it.
 
+On the numba backend ``Simulation`` runs the same filter compiled (sim/fused.py, ``shield_kernel``: the
+same operations in the same order, bit for bit this one).
+
 The filter knows the other vehicles' state but not their future, so it is exact only for traffic
 that holds its acceleration over the decision; docs/environment.md gives its use and its limits.
 """
@@ -46,13 +49,13 @@ class InverseTTCShield:
         self.eps = dyn.keep_lane_tolerance
         # Eq. 30 is measured at every physics step, and under braking the ratio can peak inside the
         # decision: the bound holds at each step's end, tau_j = j dt (j = 1..decision_steps).
-        self._tau = dyn.dt * np.arange(1, dyn.decision_steps + 1)
-        self._den = self._tau * (1.0 + 0.5 * self.theta * self._tau)
+        self.taus = dyn.dt * np.arange(1, dyn.decision_steps + 1)  # s
+        self.dens = self.taus * (1.0 + 0.5 * self.theta * self.taus)
 
     def _slack(self, gap: np.ndarray, closing: np.ndarray) -> np.ndarray:
         """The largest relative acceleration (towards the other) that keeps closing <= theta gap at the
         end of every physics step of the decision."""
-        tau, den = self._tau, self._den
+        tau, den = self.taus, self.dens
         return np.min((self.theta * (gap[..., None] - closing[..., None] * tau) - closing[..., None]) / den, axis=-1)
 
     def __call__(self, k: np.ndarray, applied: np.ndarray, data: np.ndarray):
