@@ -31,9 +31,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--episodes must be at least 1 and --seed non-negative")
     policy = make_controller(args.policy, args.scenario, preset("default"))
     cfg = trained_config(policy, preset("default"))
+    ref = reference_config(cfg)
     runs = {}
-    for name, controller, own in (("policy", policy, cfg),
-                                  ("mobil-idm", make_controller("mobil-idm", args.scenario, cfg), reference_config(cfg))):
+    for name, controller, own in (("policy", policy, cfg), ("mobil-idm", make_controller("mobil-idm", args.scenario, ref), ref)):
         runs[name] = evaluate(controller, args.scenario, args.episodes, args.seed, own, progress=not args.no_progress,
                               keep_tables=True, name=args.policy if name == "policy" else name)
     result = check_criteria(runs["policy"], runs["mobil-idm"], args.scenario, runs["policy"].config)

@@ -155,8 +155,9 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         (lab, s, seed, spec) for (lab, s, seed), spec in policies.items()]
     for i, (lab, scenario, seed, spec) in enumerate(jobs, 1):
         _stage(f"evaluate {i}/{len(jobs)}: scenario {scenario}, {lab}" + (f", seed {seed}" if lab != "mobil-idm" else ""))
-        controller = make_controller(spec, scenario, baseline_cfg)
-        cfg = reference_config(baseline_cfg) if lab == "mobil-idm" else getattr(controller, "config", baseline_cfg)
+        own = reference_config(baseline_cfg) if lab == "mobil-idm" else baseline_cfg
+        controller = make_controller(spec, scenario, own)
+        cfg = getattr(controller, "config", own)
         configs.setdefault(lab, cfg)
         if cfg.dynamics.shield_inverse_ttc > 0:
             filtered.setdefault(lab, cfg.dynamics.shield_inverse_ttc)

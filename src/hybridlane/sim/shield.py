@@ -41,7 +41,6 @@ class InverseTTCShield:
     def __init__(self, cfg: Config):
         dyn, rc = cfg.dynamics, cfg.reward
         self.theta = dyn.shield_inverse_ttc  # 1/s
-        self.h = dyn.dt * dyn.decision_steps  # s: one decision
         self.lon_reach = rc.delta_1 + dyn.shield_delta_1_margin  # m of |dx|
         self.lat_reach = rc.delta_2 + dyn.shield_delta_2_margin  # m of |dy|
         self.width = cfg.road.vehicle_width
