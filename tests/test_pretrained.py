@@ -64,10 +64,10 @@ def test_no_lingering_and_never_alongside_v2(results, name):
     assert crit["v2"]["holds"], crit["v2"]
 
 
-# The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/agent.md, "The edges of Eq. 30
+# The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/research-log.md, "The edges of Eq. 30
 # and R4's hurry"): all four went through refine stages (MANIFEST.json), but in s4 the inverse-TTC stages
 # that take it below MOBIL+IDM's inverse TTC cost the time gap, and its C stays above MOBIL+IDM's. A planned
-# manoeuvre shows that both can hold (tools/s4_plan.py: C 0.226, ITTC 0.090; docs/agent.md, session 11).
+# manoeuvre shows that both can hold (tools/s4_plan.py: C 0.226, ITTC 0.090; docs/research-log.md, session 11).
 BEHIND_MOBIL = {"s4"}
 
 

@@ -27,7 +27,7 @@ def _tool(name):
 
 
 def test_ittc_peak_is_the_metrics_maximum_and_names_its_case():
-    """MOBIL+IDM's scenario-1 peak is V1's longitudinal case (docs/agent.md): the value is Table 4's."""
+    """MOBIL+IDM's scenario-1 peak is V1's longitudinal case (docs/research-log.md): the value is Table 4's."""
     cfg = evaluation_config(MobilIdmController(preset("default")), preset("default"))  # it acts every physics step
     table = record_episode(LaneChangeEnv(1, cfg), MobilIdmController(cfg), seed=3, perturb=True)
     p = _tool("ittc_peaks").peak(table, cfg)
@@ -67,7 +67,7 @@ def s4_plan_replayed():
 def test_s4_plan_replays_as_planned_and_passes_criteria_1_to_5(s4_plan_replayed):
     """A scenario-4 plan (tools/s4_plan.py) replayed on the simulation core: the comfort C the programme
     minimised is the one metrics.py measures (the plan's kinematics are Eq. 3-4's), the inverse TTC stays
-    within the cap, and criteria 1-5 hold on that start (docs/agent.md, session 11)."""
+    within the cap, and criteria 1-5 hold on that start (docs/research-log.md, session 11)."""
     from hybridlane.experiments.criteria import episode_checks
 
     cfg, cap, table = s4_plan_replayed["cfg"], s4_plan_replayed["cap"], s4_plan_replayed["table"]

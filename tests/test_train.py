@@ -329,7 +329,7 @@ def test_exam_winner_lets_the_margin_decide_within_the_tolerance():
     def row(episode, successes, safe, margin):
         return {"episode": episode, "exam_score": [successes, safe, -margin, 1.0], "check_score": [21, 21, -margin, 1.0]}
 
-    # s3-g-lk1's exam (docs/agent.md, session 7): 400 of 401 at margin 1.43 against 399 at 0.93
+    # s3-g-lk1's exam (docs/research-log.md, session 7): 400 of 401 at margin 1.43 against 399 at 0.93
     results = [row(0, 399, 401, 0.93), row(32, 400, 401, 1.43), row(56, 375, 401, 0.3), row(80, 399, 399, 0.4)]
     assert exam_winner(results) == 1 and exam_winner(results, 0) == 1
     assert exam_winner(results, 1) == 0  # 80 is as successful but less safe (399 < 401 - 1)
@@ -629,7 +629,7 @@ def test_refine_stages_of_a_config():
     assert c1.reward.weights.lane_keeping == c2.reward.weights.lane_keeping == cfg.reward.weights.lane_keeping
     only = with_overrides(preset("default"), ["refine.inverse_ttc_episodes=5"])
     assert [name for name, _, _ in refine_stages(only)] == ["inverse-ttc"]
-    # the inverse-TTC stage's margins and R4 scale (docs/agent.md, "The edges of Eq. 30 and R4's hurry")
+    # the inverse-TTC stage's margins and R4 scale (docs/research-log.md, "The edges of Eq. 30 and R4's hurry")
     edged = with_overrides(cfg, ["refine.inverse_ttc_delta_1_margin=0.3", "refine.inverse_ttc_delta_2_margin=3",
                                  "refine.lane_keeping_scale=0.25", "reward.weights.lane_keeping=4"])
     (_, e1, _), (_, e2, _) = refine_stages(edged)

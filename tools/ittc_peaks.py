@@ -6,7 +6,7 @@ POLICY is anything ``hybridlane evaluate --policy`` takes, or ``mobil-idm``. Ove
 episode and N perturbed ones it finds each episode's peak (experiments/metrics.py's per-vehicle
 series) and prints its vehicle, case (``lon``: closing along the road while |dx| < delta_1; ``lat``:
 closing sideways while |dy| < delta_2), time, the centre distances and speeds there, then a count
-of (vehicle, case) and the mean peak. docs/agent.md ("The edges of Eq. 30 and R4's hurry") used it:
+of (vehicle, case) and the mean peak. docs/research-log.md ("The edges of Eq. 30 and R4's hurry") used it:
 the agent's peaks sat just inside delta_1 and delta_2.
 """
 

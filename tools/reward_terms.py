@@ -5,7 +5,7 @@
 CONTROLLER is anything ``hybridlane evaluate --policy`` takes, or ``mobil-idm``. Every controller runs
 under one reward: the ``default`` preset with the ``--set`` overrides (a policy's own config is not
 used, so that the sums compare). Prints, per controller, the mean over the perturbed episodes of each
-term times its weight (raw units, as ``info["reward_terms"]``) and of the return. docs/agent.md ("The
+term times its weight (raw units, as ``info["reward_terms"]``) and of the return. docs/research-log.md ("The
 edges of Eq. 30 and R4's hurry") used it: R4 charges MOBIL+IDM's patient crossing far more than the
 agent's hurried one.
 """

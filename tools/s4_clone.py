@@ -5,7 +5,7 @@
     python tools/s4_clone.py relabel --policy clone.msgpack --episodes 60 --seed 7100 --out r.npz
     python tools/criteria.py clone.msgpack --scenario 4
 
-An experiment (docs/agent.md, session 12), not part of the presets: can the 24-value state carry the plans
+An experiment (docs/research-log.md, session 12), not part of the presets: can the 24-value state carry the plans
 of ``tools/s4_plan.py`` (all six criteria on the evaluation starts) into a policy? The plans are an oracle:
 they know the traffic's future and, through it, when the episode ends (the leading vehicle reaching the end
 of the section), which the state does not show.

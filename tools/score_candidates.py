@@ -5,7 +5,7 @@
 Each candidate runs the unperturbed episode and N perturbed ones from ``--seed`` (as ``hybridlane
 evaluate``; 1000 is the evaluation's, so pass another seed to keep the evaluation unseen). Prints one
 markdown row per candidate: the episodes passing all of criteria 1-5, criterion 2 and criterion 5,
-and the mean C and maximum inverse TTC. docs/agent.md ("Rare misses") used it on runs that kept
+and the mean C and maximum inverse TTC. docs/research-log.md ("Rare misses") used it on runs that kept
 every check's policy passing 10 of 11.
 """
 

@@ -84,7 +84,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         # starts (scenario 2: 91 of 100 crash or leave the road); trained on perturbed starts, 0 of 100.
         # The last policy can be a worse one than training found (scenario 1 seed 1: 0 of 101 centred);
         # keeping the check with most successes on criteria 1-5 over 11 starts gave 101/101 in 3 of 3 seeds.
-        # docs/agent.md (session 6): the kept checks' policies still missed criteria 2 or 5 in 1-3% of 101
+        # docs/research-log.md (session 6): the kept checks' policies still missed criteria 2 or 5 in 1-3% of 101
         # episodes, too rare for 11 check starts to see; 1.5x the paper's budgets gave more checks passing
         # 11 of 11, and an exam of the 8 best on 200 more starts picks among them (100 let a 98% one through).
         "train": {"perturb_starts": True, "keep_best": True, "check_episodes": 11, "check_success": "criteria",

@@ -122,7 +122,7 @@ class TrainConfig:
             "the greedy checks stay unperturbed",
     )
     perturb_scale: float = param(
-        1.0, "", "ours (docs/agent.md, session 10)", lo=0.0,
+        1.0, "", "ours (docs/research-log.md, session 10)", lo=0.0,
         doc="the training episodes' perturbation (traffic.perturb_position and perturb_speed) times this: wider "
             "starts than the evaluation's for a policy that must hold on all of them; the checks, the exam and "
             "the evaluation keep traffic's",
@@ -159,12 +159,12 @@ class TrainConfig:
             "the most successes win",
     )
     exam_floor: int = param(
-        0, "episodes", "ours (docs/agent.md, session 9)", lo=0,
+        0, "episodes", "ours (docs/research-log.md, session 9)", lo=0,
         doc="with criteria checks, the exam's winner passes at least this many of its starts when any candidate "
             "does (refine.exam_tolerance_over = chain sets it in a chain's later stages); 0 = no floor",
     )
     margin_measures: str = param(
-        "both", "", "ours (docs/agent.md, \"The comfort stage's margin\", session 10)",
+        "both", "", "ours (docs/research-log.md, \"The comfort stage's margin\", session 10)",
         choices=("both", "comfort", "comfort_first"),
         doc="with criteria checks, what criterion 6's margin in a check's score (and the exam's) counts: both = "
             "the larger of C and the maximum inverse TTC as multiples of MOBIL+IDM's; comfort = C's alone; "
@@ -191,7 +191,7 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Ours: fine-tuning stages after training, under the evaluation's metrics (docs/agent.md, "Refining").
+    """Ours: fine-tuning stages after training, under the evaluation's metrics (docs/research-log.md, "Refining").
 
     Each stage is a training run of its own (``run_dir/refine-<stage>``) that starts from the policy
     the stage before kept (``train.init_policy``), with constant exploration ``epsilon``. Stage
@@ -218,7 +218,7 @@ class RefineConfig:
         doc="reward.inverse_ttc_threshold in the inverse-TTC stage: only a time to collision under 12.5 s costs",
     )
     inverse_ttc_stages: int = param(
-        1, "stages", "ours (docs/agent.md, \"The threshold in steps\")", lo=1,
+        1, "stages", "ours (docs/research-log.md, \"The threshold in steps\")", lo=1,
         doc="how many inverse-TTC stages follow each other (refine-inverse-ttc-1, -2, ...; one: refine-inverse-ttc), "
             "each inverse_ttc_episodes long, from inverse_ttc_threshold_first down to inverse_ttc_threshold",
     )
@@ -228,30 +228,30 @@ class RefineConfig:
             "inverse_ttc_threshold; 0 = every stage at inverse_ttc_threshold",
     )
     inverse_ttc_delta_1_margin: float = param(
-        0.0, "m", "ours (docs/agent.md, \"The edges of Eq. 30\")", lo=0.0,
+        0.0, "m", "ours (docs/research-log.md, \"The edges of Eq. 30\")", lo=0.0,
         doc="reward.inverse_ttc_delta_1_margin in the inverse-TTC stage",
     )
     inverse_ttc_delta_2_margin: float = param(
-        0.0, "m", "ours (docs/agent.md, \"The edges of Eq. 30\")", lo=0.0,
+        0.0, "m", "ours (docs/research-log.md, \"The edges of Eq. 30\")", lo=0.0,
         doc="reward.inverse_ttc_delta_2_margin in the inverse-TTC stage",
     )
     lane_keeping_scale: float = param(
-        1.0, "", "ours (docs/agent.md, \"R4's hurry\")", lo=0.0,
+        1.0, "", "ours (docs/research-log.md, \"R4's hurry\")", lo=0.0,
         doc="reward.weights.lane_keeping (R4) times this in the inverse-TTC stage: R4 charges every second "
             "before the crossing, so at the paper's weight waiting until a car is delta_2 away does not pay",
     )
     perturb_scale: float = param(
-        1.0, "", "ours (docs/agent.md, session 10)", lo=0.0,
+        1.0, "", "ours (docs/research-log.md, session 10)", lo=0.0,
         doc="train.perturb_scale in the inverse-TTC stages: their candidates pass about 99% of the exam's "
             "starts at best, and the evaluation needs all",
     )
     shield_inverse_ttc: float = param(
-        0.0, "1/s", "ours (docs/agent.md, session 15)", lo=0.0,
+        0.0, "1/s", "ours (docs/research-log.md, session 15)", lo=0.0,
         doc="dynamics.shield_inverse_ttc (the safety filter, sim/shield.py) in the inverse-TTC stages, which "
             "then learn with it; 0 = the run's own (off in both presets)",
     )
     car_following_scale: float = param(
-        1.0, "", "ours (docs/agent.md, session 10)", lo=0.0,
+        1.0, "", "ours (docs/research-log.md, session 10)", lo=0.0,
         doc="reward.weights.car_following (R3, Eq. 14) times this in the inverse-TTC stage: the hinge pays for "
             "hanging back, which loses the settled time gap of scenarios 2 and 4; a heavier R3 holds it",
     )
@@ -260,12 +260,12 @@ class RefineConfig:
         doc="constant epsilon of the stages (the policy already drives; no schedule)",
     )
     smoothness_temporal: float = param(
-        0.0, "", "ours: CAPS's temporal term (docs/agent.md, session 10)", lo=0.0,
+        0.0, "", "ours: CAPS's temporal term (docs/research-log.md, session 10)", lo=0.0,
         doc="agent.smoothness_temporal (lambda_T) in every stage, where C is the aim and the policy already "
             "drives; 0 = the run's own agent.smoothness_temporal",
     )
     comfort_stage_margin: str = param(
-        "both", "", "ours (docs/agent.md, \"The comfort stage's margin\", session 10)",
+        "both", "", "ours (docs/research-log.md, \"The comfort stage's margin\", session 10)",
         choices=("both", "comfort", "comfort_first"),
         doc="train.margin_measures of the comfort stage: both (sessions 4-7) lets the start's lower inverse TTC "
             "outrank a smoother policy; comfort ranks on C, the stage's aim, however high the inverse TTC of "
@@ -273,24 +273,24 @@ class RefineConfig:
             "inverse-TTC stage counts both); the start stays among the exam's candidates either way",
     )
     exam_tolerance: int = param(
-        0, "episodes", "ours (docs/agent.md, \"The exam's order\")", lo=0,
+        0, "episodes", "ours (docs/research-log.md, \"The exam's order\")", lo=0,
         doc="the stages hold their exams with the larger of this and train.exam_tolerance (the training before "
             "them with train's alone): a stage's aim is criterion 6, so a candidate nearly as good on criteria "
             "1-5 with a smaller margin may win",
     )
     last_exam_tolerance: int = param(
-        -1, "episodes", "ours (docs/agent.md, \"Wider starts in the hinge stages\")", lo=-1,
+        -1, "episodes", "ours (docs/research-log.md, \"Wider starts in the hinge stages\")", lo=-1,
         doc="the exam tolerance of the chain's last stage, whose winner is the run's policy: 0 keeps only the "
             "candidates that pass as many of its starts as the best, as criteria 1-5 must hold in every "
             "evaluation episode; -1 = the other stages' tolerance",
     )
     exam_episodes: int = param(
-        0, "episodes", "ours (docs/agent.md, session 10)", lo=0,
+        0, "episodes", "ours (docs/research-log.md, session 10)", lo=0,
         doc="train.exam_episodes of the stages (the training before them keeps train's): a stage's exam decides "
             "between candidates that differ in a rare miss, which 200 starts may not show; 0 = train.exam_episodes",
     )
     exam_tolerance_over: str = param(
-        "stage", "", "ours (docs/agent.md, session 9)", choices=("stage", "chain"),
+        "stage", "", "ours (docs/research-log.md, session 9)", choices=("stage", "chain"),
         doc="stage: each stage's exam ties candidates within the tolerance of its own best, so n stages may give up "
             "n times the tolerance; chain: the stages after the first also keep no candidate below the first "
             "stage's start's exam successes minus the tolerance (train.exam_floor)",
@@ -299,7 +299,7 @@ class RefineConfig:
 
 @dataclass(frozen=True)
 class CurriculumConfig:
-    """Ours: scenario 3 trained from a policy trained on another scenario first (docs/agent.md, "A
+    """Ours: scenario 3 trained from a policy trained on another scenario first (docs/research-log.md, "A
     curriculum for scenario 3").
 
     Scenario 3 begins as scenario 1 does (the same ego, V1 and V2). Its second lane change pays only

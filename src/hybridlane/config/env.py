@@ -97,13 +97,13 @@ class RewardConfig:
     training_scale: float = param(1e-3, "", "Sec. 3, rewards x 1e-3 in training", lo=0.0, lo_open=True)
     scale_output: bool = param(False, "", "ours", doc="the env returns the weighted total times training_scale")
     lane_keeping_cap: float = param(
-        0.0, "m", "ours (docs/agent.md, \"R4's cap\"); 0 is Eq. 17", lo=0.0,
+        0.0, "m", "ours (docs/research-log.md, \"R4's cap\"); 0 is Eq. 17", lo=0.0,
         doc="R4 is -min((x_0 - p_c*)^2, cap^2): the same pull to the centre within cap of it, but waiting in the "
             "other lane costs cap^2 per step instead of 3.75^2 (Eq. 17 charges 14 m^2 a step until the crossing); "
             "0 = no cap",
     )
     car_following_bound_scale: float = param(
-        1.0, "", "ours (docs/agent.md, \"R3's floor\"); 1 is Eq. 14", lo=1.0,
+        1.0, "", "ours (docs/research-log.md, \"R3's floor\"); 1 is Eq. 14", lo=1.0,
         doc="R3's floor is this times R^b: Eq. 14 is flat once the speed error passes sqrt(-R^b) = 4.5 m/s, so "
             "an ego at a 10 m/s leader's speed 40 m or more behind it (v* = v_f = 15 m/s) feels no pull to "
             "close up; R1, R2 and R5 keep R^b",

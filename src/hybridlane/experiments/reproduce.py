@@ -211,7 +211,7 @@ def _filter_note(filtered: dict[str, float]) -> list[str]:
     return [f"**Safety filter.** {named} ran with the safety filter on (`dynamics.shield_inverse_ttc`, sim/shield.py; "
             "ours, not the paper's), which caps the ego's accelerations so that the inverse TTC to each car it "
             "closes on stays at most theta. Their inverse TTC is the filter's bound, not the policy's alone. "
-            "MOBIL+IDM ran without it, as Sec. 4.2 has it (docs/agent.md, session 15)."]
+            "MOBIL+IDM ran without it, as Sec. 4.2 has it (docs/research-log.md, session 15)."]
 
 
 def _episodes_note(out: Path, plan: Plan) -> str:

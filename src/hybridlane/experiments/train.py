@@ -442,7 +442,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     baseline = check_baseline(scenario, cfg, *check_starts) if tc.check_success == "criteria" else None
     measures = tc.margin_measures
     # A fine-tune keeps its start unless a check beats it: the start's check (episode 0) stays in the exam's
-    # candidates even when later checks outrank it on the check's starts (docs/agent.md, session 9).
+    # candidates even when later checks outrank it on the check's starts (docs/research-log.md, session 9).
     start_episode = 0 if tc.keep_best and tc.init_policy else None
     e = tc.num_envs
     env = LaneChangeVectorEnv(e, scenario, training_env_config(cfg))
@@ -800,7 +800,7 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
             _refuse_a_held_run(run_dir)  # before the source trains, not after
         start = config.train.init_policy  # a given start (or a resumed run's own) replaces the source's
         if not start:
-            # The start is the source's training, not its refine stages: runs/s5/s3-from-s1r (docs/agent.md)
+            # The start is the source's training, not its refine stages: runs/s5/s3-from-s1r (docs/research-log.md)
             # started from a refined scenario-1 policy and merged behind V2.
             plain = dataclasses.replace(config, refine=RefineConfig())
             if source_run is None or not training_done(plain, source, source_run, source_episodes):
