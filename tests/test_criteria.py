@@ -184,7 +184,7 @@ def test_greedy_check_counts_the_spells_criteria_counts():
     from hybridlane.config import with_overrides
     from hybridlane.envs import LaneChangeEnv
     from hybridlane.experiments.record import record_episode
-    from hybridlane.experiments.train import greedy_episode
+    from hybridlane.experiments.checks import greedy_episode
 
     cfg = with_overrides(preset("paper"), ["reward.ideal_lane_tie=current"])  # one physics step per decision
 

@@ -13,7 +13,7 @@ import pytest
 from hybridlane.experiments.criteria import check_criteria
 from hybridlane.experiments.evaluate import evaluate, make_controller
 from hybridlane.config import preset
-from hybridlane.experiments.train import EXPECTED_LANES  # lanes entered, in order, per scenario
+from hybridlane.experiments.checks import EXPECTED_LANES  # lanes entered, in order, per scenario
 
 MANIFEST = resources.files("hybridlane").joinpath("pretrained", "MANIFEST.json")
 SHIPPED = sorted(json.loads(MANIFEST.read_text())) if MANIFEST.is_file() else []

@@ -12,7 +12,8 @@ from hybridlane.agents import enable_compilation_cache, load_policy
 from hybridlane.config import load_config, preset, to_dict, with_overrides
 from hybridlane.experiments import UsageError
 from hybridlane.experiments import train as train_module
-from hybridlane.experiments.train import EXAM_NAME, EXPECTED_LANES, episode_success, greedy_episode, train
+from hybridlane.experiments.checks import EXAM_NAME, EXPECTED_LANES, episode_success, greedy_episode
+from hybridlane.experiments.train import train
 
 # A tiny, quick configuration: a short section (episodes of ~15 decisions), small networks.
 TINY = [
@@ -232,7 +233,7 @@ def test_keep_best_keeps_the_best_checks_policy_and_survives_resume(tiny, tmp_pa
 
 
 def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():
-    from hybridlane.experiments.train import rank_candidates
+    from hybridlane.experiments.checks import rank_candidates
 
     c = [{"score": (3, 1.0), "episode": 4}, {"score": (5, -2.0), "episode": 8}, {"score": (3, 1.0), "episode": 12},
          {"score": (5, -3.0), "episode": 16}]
@@ -254,9 +255,9 @@ def test_exam_rescores_the_best_checks_and_keeps_its_winner(tiny, tmp_path, monk
     candidates/; after the last episode each is scored on exam_episodes starts of their own and the best
     of them is the run's policy; the training is unchanged; an interrupted exam runs on resume."""
     from hybridlane.agents.checkpoint import POLICY_FORMAT, read_msgpack
-    from hybridlane.experiments.train import (
-        EXAM_NAME, check_score, exam_seed, rank_candidates, run_finished, training_done,
-    )
+    from hybridlane.experiments.checks import EXAM_NAME, check_score, exam_seed, rank_candidates
+    from hybridlane.experiments.refine import training_done
+    from hybridlane.experiments.train import run_finished
 
     cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=2", "train.check_success=lanes",
                                 "train.exam_episodes=3", "train.exam_candidates=2"])
@@ -324,7 +325,7 @@ def test_exam_rescores_the_best_checks_and_keeps_its_winner(tiny, tmp_path, monk
 def test_exam_winner_lets_the_margin_decide_within_the_tolerance():
     """train.exam_tolerance: candidates within t successes and safe episodes of the best are tied, and the
     smaller criterion-6 margin (exam_score[2] is minus it) wins among them; 0 keeps the most successes."""
-    from hybridlane.experiments.train import exam_winner
+    from hybridlane.experiments.checks import exam_winner
 
     def row(episode, successes, safe, margin):
         return {"episode": episode, "exam_score": [successes, safe, -margin, 1.0], "check_score": [21, 21, -margin, 1.0]}
@@ -350,7 +351,7 @@ def test_exam_winner_lets_the_margin_decide_within_the_tolerance():
 
 
 def test_exam_seeds_are_apart_from_training_and_check_seeds():
-    from hybridlane.experiments.train import check_seed, env_seed, exam_seed
+    from hybridlane.experiments.checks import check_seed, env_seed, exam_seed
 
     training = {env_seed(s, ep) for s in range(3) for ep in range(5000)}
     checks = {check_seed(s, j) for s in range(3) for j in range(1, 50)}
@@ -359,7 +360,7 @@ def test_exam_seeds_are_apart_from_training_and_check_seeds():
 
 
 def test_check_seeds_are_apart_from_training_seeds():
-    from hybridlane.experiments.train import check_seed, env_seed
+    from hybridlane.experiments.checks import check_seed, env_seed
 
     training = {env_seed(s, ep) for s in range(3) for ep in range(5000)}
     checks = {check_seed(s, j) for s in range(3) for j in range(1, 50)}
@@ -371,7 +372,7 @@ def test_criteria_check_scores_greedy_episodes_starts_on_criteria_1_to_5(monkeyp
     episodes as greedy_episode's, scored on all of criteria 1-5, so it fails what "lanes" lets pass."""
     from hybridlane.baselines import MobilIdmController
     from hybridlane.experiments import criteria
-    from hybridlane.experiments.train import check_seed, criteria_check
+    from hybridlane.experiments.checks import check_seed, criteria_check
 
     cfg = with_overrides(preset("paper"), ["road.section_length=200"])
     mobil = MobilIdmController(cfg)
@@ -524,7 +525,7 @@ def test_perturb_scale_widens_the_training_starts_only(tiny, tmp_path, monkeypat
 
 
 def test_comparison_margin_and_the_criteria_score():
-    from hybridlane.experiments.train import MARGIN_MEASURES, check_score, comparison_margin
+    from hybridlane.experiments.checks import MARGIN_MEASURES, check_score, comparison_margin
 
     baseline = {"comfort": 0.6, "max_inverse_ttc": 0.05}
     checks = [{"success": True, "return": -10.0, "comfort": 0.2, "max_inverse_ttc": 0.05},
@@ -564,7 +565,7 @@ def test_check_baseline_is_mobil_idm_at_its_own_decision_step():
     from hybridlane.envs.lane_change import LaneChangeEnv
     from hybridlane.experiments import metrics
     from hybridlane.experiments.record import record_episode
-    from hybridlane.experiments.train import check_baseline, check_seed
+    from hybridlane.experiments.checks import check_baseline, check_seed
 
     cfg = with_overrides(preset("default"), ["road.section_length=200"])
     assert cfg.dynamics.decision_steps == 5
@@ -598,7 +599,7 @@ def test_margin_measures_comfort_scores_checks_and_the_exam_on_c_alone(tiny, tmp
 
 
 def test_refine_stages_of_a_config():
-    from hybridlane.experiments.train import refine_stages
+    from hybridlane.experiments.refine import refine_stages
 
     assert refine_stages(preset("paper")) == []
     cfg = with_overrides(preset("default"), ["refine.comfort_episodes=30", "refine.inverse_ttc_episodes=20",
@@ -687,7 +688,7 @@ def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path
     """refine.inverse_ttc_stages > 1: that many inverse-TTC stages, alike but for the threshold, which steps
     from refine.inverse_ttc_threshold_first down to refine.inverse_ttc_threshold; each starts from the last."""
     from hybridlane.config import ConfigError
-    from hybridlane.experiments.train import final_run_dir, hinge_thresholds, refine_stages, train_and_refine
+    from hybridlane.experiments.refine import final_run_dir, hinge_thresholds, refine_stages, train_and_refine
 
     cfg = with_overrides(preset("default"), ["refine.comfort_episodes=3", "refine.inverse_ttc_episodes=5",
                                              "refine.inverse_ttc_stages=3", "refine.inverse_ttc_threshold_first=0.2"])
@@ -717,9 +718,10 @@ def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path
 def test_exam_tolerance_over_chain_floors_the_later_stages_exams(tiny, tmp_path):
     """refine.exam_tolerance_over = chain: the stages after the first hold their exams with train.exam_floor
     = the first stage's start's exam successes minus the tolerance (the same exam starts in every stage)."""
-    from hybridlane.experiments.train import EXAM_NAME, final_run_dir, train_and_refine, training_done
+    from hybridlane.experiments.checks import EXAM_NAME
+    from hybridlane.experiments.refine import final_run_dir, train_and_refine, training_done
 
-    from hybridlane.experiments.train import chain_exam_floor
+    from hybridlane.experiments.refine import chain_exam_floor
 
     cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=2", "train.exam_episodes=3",
                                 "train.exam_candidates=2", "refine.exam_tolerance=1", "refine.inverse_ttc_episodes=2",
@@ -746,7 +748,7 @@ def test_exam_tolerance_over_chain_floors_the_later_stages_exams(tiny, tmp_path)
 def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path, capsys):
     """Each stage is a run of its own that starts from the policy the stage before kept; a finished
     chain is left as it is on resume; a longer stage resumes where it stopped."""
-    from hybridlane.experiments.train import final_run_dir, train_and_refine, training_done
+    from hybridlane.experiments.refine import final_run_dir, train_and_refine, training_done
 
     cfg = with_overrides(tiny, ["refine.comfort_episodes=4", "refine.inverse_ttc_episodes=4"])
     out = tmp_path / "run"
@@ -787,9 +789,8 @@ def test_curriculum_trains_scenario_3_from_a_scenario_1_policy(tiny, tmp_path, c
     """curriculum.scenario_3_from = 1: scenario 3's run starts from the final policy of a scenario-1 run
     of the same config and seed (trained first in from-s1/, or a finished one given), with the
     curriculum's epsilon and episodes; the scenario-1 run equals one trained on its own."""
-    from hybridlane.experiments.train import (
-        curriculum_dir, curriculum_source, episode_budget, train_and_refine, training_done,
-    )
+    from hybridlane.experiments.refine import curriculum_dir, train_and_refine, training_done
+    from hybridlane.experiments.train import curriculum_source, episode_budget
 
     cfg = with_overrides(tiny, ["curriculum.scenario_3_from=1", "curriculum.episodes=6",
                                 "curriculum.epsilon_start=0.5", "curriculum.epsilon_decay_episodes=4"])
@@ -865,7 +866,8 @@ def test_evaluate_takes_a_runs_final_stage(tiny, tmp_path, capsys):
 
     from hybridlane.cli import main as cli_main
     from hybridlane.experiments.evaluate import final_policy
-    from hybridlane.experiments.train import episodes_done, train_and_refine
+    from hybridlane.experiments.refine import train_and_refine
+    from hybridlane.experiments.train import episodes_done
 
     run = tmp_path / "run"
     final = train_and_refine(with_overrides(tiny, ["refine.inverse_ttc_episodes=4"]), 1, "mpdqn", 5, run, episodes=4,

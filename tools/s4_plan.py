@@ -52,7 +52,7 @@ from hybridlane.config import Config, ConfigError, load_config, preset
 from hybridlane.experiments.criteria import (LINGER_LIMIT_S, SETTLED_S, TIME_GAP_TOLERANCE, check_criteria,
                                              details_table)
 from hybridlane.experiments.evaluate import evaluate, make_controller
-from hybridlane.experiments.train import V2_INDEX as V2
+from hybridlane.experiments.checks import V2_INDEX as V2
 from hybridlane.sim.rewards import TERM_NAMES, weight_vector
 
 SCENARIO = 4

@@ -48,7 +48,7 @@ import numpy as np
 from hybridlane.config import Config
 from hybridlane.experiments.metrics import boundary_exit, collision, leader_gaps
 from hybridlane.experiments.record import EpisodeTable
-from hybridlane.experiments.train import EXPECTED_LANES, V2_INDEX
+from hybridlane.experiments.checks import EXPECTED_LANES, V2_INDEX
 
 LINGER_LIMIT_S = 15.0
 SETTLED_S = 15.0

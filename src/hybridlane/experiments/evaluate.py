@@ -82,7 +82,7 @@ def final_policy(spec: str) -> str:
         return spec
     from hybridlane.agents.checkpoint import POLICY_NAME
     from hybridlane.config import ConfigError, load_config
-    from hybridlane.experiments.train import final_run_dir
+    from hybridlane.experiments.refine import final_run_dir
 
     try:
         final = final_run_dir(load_config(path / "config.toml"), path)

@@ -111,9 +111,8 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                 policies[(label(algo, "default"), scenario, seed)] = f"pretrained:s{scenario}"
     else:
         from hybridlane.agents.checkpoint import CHECKPOINT_NAME
-        from hybridlane.experiments.train import (
-            curriculum_source, discard_unstarted, final_run_dir, train_and_refine, training_done,
-        )
+        from hybridlane.experiments.refine import final_run_dir, train_and_refine, training_done
+        from hybridlane.experiments.train import curriculum_source, discard_unstarted
 
         jobs = [(s, a, p, seed) for s in plan.scenarios for p in plan.presets
                 for a in _algos(plan, p) for seed in plan.seeds_for(p)]
@@ -216,7 +215,8 @@ def _filter_note(filtered: dict[str, float]) -> list[str]:
 
 def _episodes_note(out: Path, plan: Plan) -> str:
     """The training episodes each run (and each refine stage of it) actually did, from its scalars.csv."""
-    from hybridlane.experiments.train import curriculum_source, refine_stages
+    from hybridlane.experiments.refine import refine_stages
+    from hybridlane.experiments.train import curriculum_source
 
     lines = [("Training episodes per run (from each run's scalars.csv; the paper's budget is 2000, 3000 for "
               "scenario 4):"), ""]
@@ -239,7 +239,8 @@ def _stages_note(out: Path, plan: Plan) -> list[str]:
     """A table of what each run's refine stages kept, from their exam.json: the check's episode, its exam
     successes and its C and max ITTC against MOBIL+IDM's on the exam's starts (none without stages or exams)."""
     from hybridlane.experiments.report import display_name
-    from hybridlane.experiments.train import EXAM_NAME, refine_stages, stage_dir
+    from hybridlane.experiments.checks import EXAM_NAME
+    from hybridlane.experiments.refine import refine_stages, stage_dir
 
     rows = []
     for preset_name in plan.presets:
@@ -277,7 +278,8 @@ def _fmt3(value: Any) -> str:
 
 def _episodes_cells(out: Path, plan: Plan, algo: str, preset_name: str, stage: str | None = None) -> str:
     """``scenario 1: 2000, 2000; scenario 2: ...``: the episodes of each seed's run, or of its refine ``stage``."""
-    from hybridlane.experiments.train import episodes_done, stage_dir
+    from hybridlane.experiments.refine import stage_dir
+    from hybridlane.experiments.train import episodes_done
 
     def where(scenario: int, seed: int) -> Path:
         run = _run_dir(out, scenario, algo, preset_name, seed)
@@ -300,7 +302,8 @@ def _worker_init(stopping) -> None:
 
 def _train_job(job: tuple) -> None:
     """One training run in a worker process (``--jobs``); XLA on one thread, no progress bar."""
-    from hybridlane.experiments.train import prepare_jax, train_and_refine
+    from hybridlane.experiments.refine import train_and_refine
+    from hybridlane.experiments.train import prepare_jax
 
     prepare_jax()
 

@@ -27,7 +27,8 @@ With ``train.exam_episodes``, the ``train.exam_candidates`` best checks' policie
 ``candidates/``) are re-scored after the last episode on that many perturbed starts of their
 own, and the best of them becomes ``policy.msgpack`` (``exam.json`` has every score);
 ``train.exam_tolerance`` lets the smaller criterion-6 margin decide between candidates that pass
-nearly as many (``exam_winner``).
+nearly as many (``exam_winner``). The checks and the exam are in ``experiments/checks.py``; the refine
+stages and the curriculum, the runs chained around this one, in ``experiments/refine.py``.
 """
 
 from __future__ import annotations
@@ -49,13 +50,13 @@ import numpy as np
 
 from hybridlane.config import Config, ConfigError, load_config, to_flat_dict, to_toml, with_overrides
 from hybridlane.experiments import UsageError
+from hybridlane.experiments.checks import (
+    CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, candidate_path, check_baseline, check_means, check_score, check_seed,
+    env_seed, exam_seed, exam_winner, rank_candidates, run_checks,
+)
 
 HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 
-# Lanes the ego enters, in order, in a successful episode (Sec. 4.1): one change to lane 2,
-# except scenario 3 (to lane 2, past V1, then back to lane 1 ahead of V1).
-EXPECTED_LANES: dict[int, tuple[int, ...]] = {1: (2,), 2: (2,), 3: (2, 1), 4: (2,)}
-V2_INDEX = 2  # Table 3's V2 (lane 2, level with the ego at t = 0) in every scenario
 # Config fields that may differ between a run and its resumption (they do not change the learning).
 # Fields a resumed run may change: budgets and intervals, and where the networks start (used at the start
 # only). _check_resume also ignores the refine and curriculum sections: they shape the runs around this one,
@@ -65,140 +66,6 @@ RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkp
                     "train.init_policy", "train.exam_tolerance", "train.exam_floor"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
 ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-
-
-# ---------------------------------------------------------------------------
-# The greedy check
-# ---------------------------------------------------------------------------
-def greedy_episode(controller, scenario: int, cfg: Config, perturb: bool = False, seed: int = 0) -> dict[str, Any]:
-    """Run one episode of ``controller`` (contract 1) and summarise what the success check needs.
-
-    Returns return (raw), length (decision steps), collision, boundary_exit, lanes (the lanes the
-    ego entered, in order), change_times (s), final_offset (m from the ideal lane's centre),
-    final_lane, final_ideal_lane, ahead_of_v2 (ego ahead of Table 3's V2 when it first crossed),
-    linger_s (longest spell off the ideal lane: from a lane becoming ideal to the ego crossing into it,
-    to the ideal lane switching back, or to the end, as criteria.episode_checks counts it) and success.
-    """
-    from hybridlane.envs import LaneChangeEnv
-
-    env = LaneChangeEnv(scenario, cfg)
-    obs, info = env.reset(seed=seed, options={"perturb": perturb})
-    controller.reset()
-    total, length, done = 0.0, 0, False
-    lane = int(np.asarray(info["vehicles"]["lane"]).reshape(-1)[0])  # reset: [1, N]
-    lanes, times, ahead = [], [], None
-    ideal_since = 0.0 if info["ideal_lane"] != lane else None
-    linger = 0.0
-    while not done:
-        k, params = controller.act(obs, info)
-        obs, _, terminated, truncated, info = env.step((k, params))
-        done = terminated or truncated
-        total += info["reward_total"]
-        length += 1
-        veh = info["vehicles"]
-        for i in range(len(veh["t"])):  # physics steps of this decision
-            now = int(veh["lane"][i, 0])
-            if now != lane:
-                lanes.append(now)
-                times.append(float(veh["t"][i]))
-                if ahead is None:
-                    ahead = bool(veh["y"][i, 0] > veh["y"][i, V2_INDEX])
-                if ideal_since is not None:
-                    linger = max(linger, float(veh["t"][i]) - ideal_since)
-                    ideal_since = None
-                lane = now
-        ideal = int(info["ideal_lane"])
-        if ideal != lane and ideal_since is None:
-            ideal_since = info["time"]
-        elif ideal == lane and ideal_since is not None:  # the ideal lane switched back: that wait counts too
-            linger = max(linger, info["time"] - ideal_since)
-            ideal_since = None
-    if ideal_since is not None:  # still waiting at the end: the wait so far counts
-        linger = max(linger, info["time"] - ideal_since)
-    centre = (int(info["ideal_lane"]) - 0.5) * cfg.road.lane_width
-    out = {
-        "return": total, "length": length, "collision": bool(info["collision"]),
-        "boundary_exit": bool(info["boundary_exit"]), "lanes": tuple(lanes), "change_times": tuple(times),
-        "final_offset": abs(float(veh["x"][-1, 0]) - centre), "final_lane": lane,
-        "final_ideal_lane": int(info["ideal_lane"]), "ahead_of_v2": ahead, "linger_s": linger,
-    }
-    out["success"] = episode_success(out, scenario, cfg)
-    return out
-
-
-def criteria_check(controller, scenario: int, cfg: Config, seeds: list[int], perturb: list[bool]) -> list[dict]:
-    """``train.check_success = "criteria"``: the check's episodes at once (``record.record_batch``, the
-    same starts as ``greedy_episode``'s), each scored on criteria 1-5 (``criteria.episode_checks``).
-
-    Each summary has ``greedy_episode``'s keys that the scalars and ``check_score`` use; ``success``
-    is every criterion that applies to the scenario holding, and ``criteria`` the full checks.
-    """
-    from hybridlane.experiments.criteria import EPISODE_CRITERIA, episode_checks
-    from hybridlane.experiments.metrics import comfort, max_inverse_ttc
-    from hybridlane.experiments.record import record_batch
-
-    out = []
-    for table in record_batch(cfg, scenario, controller, seeds, perturb):
-        c = episode_checks(table, scenario, cfg)
-        relation = c["v2_relation"]
-        out.append({
-            "comfort": comfort(table), "max_inverse_ttc": max_inverse_ttc(table, cfg),
-            "return": float(np.nansum(table["reward_total"])), "collision": c["collision"],
-            "boundary_exit": c["boundary_exit"], "lanes": c["lanes_entered"], "change_times": c["change_times"],
-            "final_offset": c["final_offset"], "final_lane": c["final_lane"],
-            "final_ideal_lane": c["final_ideal_lane"], "ahead_of_v2": None if relation is None else relation == "ahead",
-            "linger_s": c["linger_s"], "success": all(c[name] is not False for name in EPISODE_CRITERIA),
-            "criteria": c,
-        })
-    return out
-
-
-def check_baseline(scenario: int, cfg: Config, seeds: list[int], perturb: list[bool]) -> dict[str, float]:
-    """MOBIL+IDM's mean comfort C (Eq. 29) and mean maximum inverse TTC (Eq. 30) on the check's starts:
-    criterion 6's reference, measured once per run for ``train.check_success = "criteria"`` (without the
-    run's safety filter, if it has one: ``evaluate.reference_config``)."""
-    from hybridlane.baselines import MobilIdmController
-    from hybridlane.experiments.evaluate import evaluation_config, reference_config
-    from hybridlane.experiments.metrics import comfort, max_inverse_ttc
-    from hybridlane.experiments.record import record_batch
-
-    cfg = reference_config(cfg)
-    mobil = MobilIdmController(cfg)
-    base_cfg = evaluation_config(mobil, cfg)
-    tables = record_batch(base_cfg, scenario, mobil, seeds, perturb)
-    return {"comfort": float(np.mean([comfort(t) for t in tables])),
-            "max_inverse_ttc": float(np.mean([max_inverse_ttc(t, base_cfg) for t in tables]))}
-
-
-# train.margin_measures: criterion 6's margin in a check's score, from C's and the maximum inverse TTC's
-# ratios to MOBIL+IDM's (below 1: below MOBIL+IDM). comfort_first ranks every policy below MOBIL+IDM's C
-# ahead of every one above it (its margin stays under 1 there) and orders those by the inverse TTC.
-MARGIN_MEASURES = {
-    "both": lambda r: max(r["comfort"], r["max_inverse_ttc"]),
-    "comfort": lambda r: r["comfort"],
-    "comfort_first": lambda r: r["comfort"] if r["comfort"] >= 1 else r["max_inverse_ttc"] / (1 + r["max_inverse_ttc"]),
-}
-
-
-def comparison_margin(checks: list[dict[str, Any]], baseline: dict[str, float], measures: str = "both") -> float:
-    """Criterion 6's margin (``train.margin_measures``, ``MARGIN_MEASURES``): by default the larger of the
-    checks' mean C and mean maximum inverse TTC, each as a multiple of MOBIL+IDM's on the same starts;
-    below 1 when the policy is below MOBIL+IDM on both."""
-    means = check_means(checks, baseline)
-    return float(MARGIN_MEASURES[measures]({name: means[name] / baseline[name] for name in baseline}))
-
-
-def check_means(checks: list[dict[str, Any]], baseline: dict[str, float]) -> dict[str, float]:
-    """The checks' mean of each measure ``baseline`` has (mean C and mean maximum inverse TTC)."""
-    return {name: float(np.mean([c[name] for c in checks])) for name in baseline}
-
-
-def episode_success(summary: dict[str, Any], scenario: int, cfg: Config) -> bool:
-    """No collision or exit, the expected lane changes, and ending centred in the ideal lane."""
-    return (not summary["collision"] and not summary["boundary_exit"]
-            and tuple(summary["lanes"]) == EXPECTED_LANES[scenario]
-            and summary["final_lane"] == summary["final_ideal_lane"]
-            and summary["final_offset"] <= cfg.train.success_offset)
 
 
 # ---------------------------------------------------------------------------
@@ -239,61 +106,6 @@ def epsilon_at(cfg: Config, episode: int) -> float:
     return a.epsilon_start + frac * (a.epsilon_end - a.epsilon_start)
 
 
-def env_seed(seed: int, episode: int) -> int:
-    """The environment seed of training episode ``episode`` (its perturbation and scenario-4 profile)."""
-    return (seed * 1_000_003 + episode) % (2**63)
-
-
-CHECK_STREAM = 2**40  # offset of the checks' perturbed starts: no training episode reaches it
-
-
-def check_seed(seed: int, j: int) -> int:
-    """The seed of the success check's perturbed start ``j`` (1, 2, ...), the same at every check."""
-    return env_seed(seed, CHECK_STREAM + j)
-
-
-EXAM_STREAM = 2**41  # offset of the exam's perturbed starts: apart from training's and the checks'
-EXAM_NAME = "exam.json"
-CANDIDATES_DIR = "candidates"
-
-
-def exam_seed(seed: int, j: int) -> int:
-    """The seed of the exam's perturbed start ``j`` (1, 2, ...), ``train.exam_episodes``."""
-    return env_seed(seed, EXAM_STREAM + j)
-
-
-def rank_candidates(candidates: list[dict[str, Any]], keep: int, pinned: int | None = None) -> list[dict[str, Any]]:
-    """The ``keep`` best of ``candidates`` (dicts with ``score`` and ``episode``), best first: the higher
-    check score, then the later check (as ``train.keep_best`` breaks ties). The candidate of episode
-    ``pinned`` (a fine-tune's start, its check at episode 0) stays, in the last place, when it ranks lower."""
-    ranked = sorted(candidates, key=lambda c: (tuple(c["score"]), c["episode"]), reverse=True)
-    kept = ranked[:keep]
-    start = [c for c in ranked[keep:] if c["episode"] == pinned][:1]
-    return kept[:keep - 1] + start if start and keep > 0 else kept
-
-
-def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 0) -> int:
-    """The index of the exam's winner among ``results`` (run_exam's rows): the higher exam score, then the
-    higher check score, then the later check. With criteria checks (exam scores (successes, safe, minus
-    criterion 6's margin, return)) and ``tolerance`` > 0 (``train.exam_tolerance``), the candidates within
-    ``tolerance`` of the best (most successes, then most safe episodes) on both successes and safe
-    episodes count as tied, and among them the smaller margin wins first. With ``floor`` > 0
-    (``train.exam_floor``) only candidates passing at least that many starts are tied, when any does."""
-    def key(i: int) -> tuple:
-        r = results[i]
-        return tuple(r["exam_score"]), tuple(r["check_score"]), r["episode"]
-
-    if tolerance <= 0 or len(results[0]["exam_score"]) < 4:  # no margin to rank on (lanes checks)
-        return max(range(len(results)), key=key)
-    # the best candidate's own counts, not the best of each count: those may be two candidates' and leave none tied
-    best_successes, best_safe = max(tuple(r["exam_score"][:2]) for r in results)
-    floor = min(floor, best_successes)  # a floor no candidate reaches leaves the best
-    tied = [i for i, r in enumerate(results)
-            if r["exam_score"][0] >= max(best_successes - tolerance, floor)
-            and r["exam_score"][1] >= best_safe - tolerance]
-    return max(tied, key=lambda i: (results[i]["exam_score"][2], key(i)))
-
-
 def _as_list(raw: Any) -> list:
     """A list as a checkpoint stored it (msgpack may give a list as {"0": .., "1": ..})."""
     return [raw[key] for key in sorted(raw, key=int)] if isinstance(raw, dict) else list(raw or [])
@@ -303,33 +115,6 @@ def _score_from_doc(raw: Any) -> tuple:
     """A check score as a checkpoint stored it."""
     raw = _as_list(raw)
     return (int(raw[0]), *(int(v) if isinstance(v, int) else float(v) for v in raw[1:]))
-
-
-def candidate_path(run_dir: str | Path, episode: int) -> Path:
-    """Where ``train.exam_episodes`` keeps the policy of the check after ``episode`` episodes."""
-    return Path(run_dir) / CANDIDATES_DIR / f"check-{episode:06d}.msgpack"
-
-
-def run_checks(controller, scenario: int, cfg: Config, starts: tuple[list[int], list[bool]]) -> list[dict]:
-    """Greedy episodes of ``controller`` from ``starts`` (seeds, perturbed flags), each summarised and
-    scored as ``train.check_success`` says (``criteria_check`` or ``greedy_episode``)."""
-    if cfg.train.check_success == "criteria":
-        return criteria_check(controller, scenario, cfg, *starts)
-    return [greedy_episode(controller, scenario, cfg, perturb=p, seed=s) for s, p in zip(*starts)]
-
-
-def check_score(checks: list[dict[str, Any]], baseline: dict[str, float] | None = None,
-                measures: str = "both") -> tuple:
-    """A check's score for ``train.keep_best``, larger is better: (successful episodes, mean return); with
-    criteria checks' ``baseline`` (``check_baseline``), (successes, safe episodes, minus criterion 6's
-    margin, mean return): of two checks with as many successes the safer one wins, then the one nearer
-    MOBIL+IDM's C and inverse TTC (a policy that leaves the road early must not win on a low ITTC); the
-    margin counts ``measures`` (``train.margin_measures``)."""
-    successes, mean_return = sum(bool(c["success"]) for c in checks), float(np.mean([c["return"] for c in checks]))
-    if baseline is None:
-        return successes, mean_return
-    safe = sum(not (c["collision"] or c["boundary_exit"]) for c in checks)
-    return successes, safe, -comparison_margin(checks, baseline, measures), mean_return
 
 
 class _Stop:
@@ -425,7 +210,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             candidates.append({"score": _score_from_doc(entry["score"]), "episode": episode,
                                "payload": read_msgpack(candidate_path(run_dir, episode), POLICY_FORMAT)})
     else:
-        _refuse_a_held_run(run_dir)
+        refuse_a_held_run(run_dir)
         rows = []
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(run_dir / "config.toml", to_toml(cfg).encode())
@@ -627,70 +412,8 @@ def _to_state_dict(state) -> dict:
 
 
 # ---------------------------------------------------------------------------
-# Refining: fine-tuning stages after training (config section ``refine``)
+# Run directories: finished, reused, resumed
 # ---------------------------------------------------------------------------
-def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
-    """The refine stages of a run's config, in order: (name, the stage's config, episodes).
-
-    A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
-    ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
-    in the inverse-TTC stage, margins, R3's and R4's scales, the training starts' perturbation scale and
-    the safety filter),
-    ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
-    ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
-    inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
-    import dataclasses
-
-    from hybridlane.config import RefineConfig
-
-    r = cfg.refine
-    tolerance = max(cfg.train.exam_tolerance, r.exam_tolerance)
-    base = dataclasses.replace(
-        cfg, refine=RefineConfig(), train=dataclasses.replace(
-            cfg.train, exam_tolerance=tolerance, exam_episodes=r.exam_episodes or cfg.train.exam_episodes),
-        agent=dataclasses.replace(cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0,
-                                  smoothness_temporal=r.smoothness_temporal or cfg.agent.smoothness_temporal))
-    comfort = dataclasses.replace(base, reward=dataclasses.replace(
-        base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)),
-        train=dataclasses.replace(base.train, margin_measures=(
-            base.train.margin_measures if r.comfort_stage_margin == "both" else r.comfort_stage_margin)))
-    weights = comfort.reward.weights
-    hinge = dataclasses.replace(comfort, train=dataclasses.replace(
-        base.train, perturb_scale=base.train.perturb_scale * r.perturb_scale), dynamics=dataclasses.replace(
-        comfort.dynamics, shield_inverse_ttc=r.shield_inverse_ttc or comfort.dynamics.shield_inverse_ttc),
-        reward=dataclasses.replace(
-        comfort.reward, inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
-        inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
-        weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
-                                    lane_keeping=weights.lane_keeping * r.lane_keeping_scale,
-                                    car_following=weights.car_following * r.car_following_scale)))
-    stages = [("comfort", comfort, r.comfort_episodes)]
-    thresholds = hinge_thresholds(r)  # each stage's reward.inverse_ttc_threshold
-    for i, threshold in enumerate(thresholds, start=1):
-        name = "inverse-ttc" if len(thresholds) == 1 else f"inverse-ttc-{i}"
-        stages.append((name, dataclasses.replace(hinge, reward=dataclasses.replace(
-            hinge.reward, inverse_ttc_threshold=threshold)), r.inverse_ttc_episodes))
-    stages = [stage for stage in stages if stage[2] > 0]
-    if stages and r.last_exam_tolerance >= 0:  # the last stage's winner is the run's policy
-        name, last, n = stages[-1]
-        stages[-1] = (name, dataclasses.replace(last, train=dataclasses.replace(
-            last.train, exam_tolerance=r.last_exam_tolerance)), n)
-    return stages
-
-
-def hinge_thresholds(refine) -> list[float]:
-    """The hinge threshold of each inverse-TTC stage (1/s): ``refine.inverse_ttc_threshold_first`` stepping
-    down geometrically to ``refine.inverse_ttc_threshold`` over ``refine.inverse_ttc_stages`` stages
-    (0.2, 0.126, 0.08 for three; pretrained:s3's chain took 0.2, 0.12, 0.08), else that threshold in each."""
-    n, last, first = refine.inverse_ttc_stages, refine.inverse_ttc_threshold, refine.inverse_ttc_threshold_first
-    if not first or n < 2:
-        return [last] * n
-    return [first * (last / first) ** (i / (n - 1)) for i in range(n)]
-
-
-def stage_dir(run_dir: str | Path, name: str) -> Path:
-    """Where a run keeps its refine stage ``name``."""
-    return Path(run_dir) / f"refine-{name}"
 
 
 def episodes_done(run_dir: str | Path) -> int:
@@ -700,27 +423,6 @@ def episodes_done(run_dir: str | Path) -> int:
         return 0
     with path.open() as fh:
         return max(0, sum(1 for line in fh if line.strip()) - 1)
-
-
-def curriculum_dir(run_dir: str | Path, source: int) -> Path:
-    """Where a run trains the scenario ``source`` it starts from (``curriculum_source``)."""
-    return Path(run_dir) / f"from-s{source}"
-
-
-def curriculum_config(cfg: Config, start_policy: str | Path) -> Config:
-    """The config of a run that starts from ``start_policy``: ``train.init_policy`` and the curriculum's epsilon."""
-    import dataclasses
-
-    c = cfg.curriculum
-    return dataclasses.replace(
-        cfg, train=dataclasses.replace(cfg.train, init_policy=str(start_policy)),
-        agent=dataclasses.replace(cfg.agent, epsilon_start=c.epsilon_start, epsilon_decay_episodes=c.epsilon_decay_episodes))
-
-
-def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
-    """The directory of the run's final policy: its last refine stage's, else its own."""
-    stages = refine_stages(cfg)
-    return stage_dir(run_dir, stages[-1][0]) if stages else Path(run_dir)
 
 
 def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
@@ -765,112 +467,6 @@ def _check_reused(cfg: Config, run_dir: Path) -> None:
                          f"{_first_difference(diff, stored, cfg)}: choose another --out or move that run away")
 
 
-def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int | None = None) -> bool:
-    """Whether the run and every refine stage of it have trained all their episodes."""
-    total = episode_budget(cfg, scenario) if episodes is None else int(episodes)
-    if curriculum_source(cfg, scenario):  # train_and_refine trains such a run with the curriculum's config
-        cfg = curriculum_config(cfg, cfg.train.init_policy)
-    return run_finished(cfg, run_dir, total) and all(
-        run_finished(stage_cfg, where, n) for where, stage_cfg, n in _stage_chain(cfg, Path(run_dir)))
-
-
-def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Path,
-                     episodes: int | None = None, resume: bool = False, progress: bool = True,
-                     source_run: str | Path | None = None, source_episodes: int | None = None) -> Path:
-    """``train``, then each refine stage (``refine_stages``) in ``stage_dir(out_dir, name)``, each from
-    the policy the one before kept; returns the directory of the final policy (``final_run_dir``).
-
-    A scenario with a ``curriculum_source`` starts from the policy of that scenario's training (not of
-    its refine stages): ``source_run``'s when it is a finished run of this config and seed
-    (``source_episodes`` long), else one trained first in ``curriculum_dir(out_dir, source)``; a
-    ``train.init_policy`` in ``config`` is the start instead.
-    ``episodes`` is the scenario's own training, not the source's.
-    With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes; a stage or
-    source interrupted before its first checkpoint starts over (``discard_unstarted``)."""
-    import dataclasses
-
-    from hybridlane.agents.checkpoint import CHECKPOINT_NAME
-    from hybridlane.config import RefineConfig
-
-    total = episode_budget(config, scenario) if episodes is None else int(episodes)
-    run_dir = Path(out_dir)
-    source = curriculum_source(config, scenario)
-    if source:
-        if not resume:
-            _refuse_a_held_run(run_dir)  # before the source trains, not after
-        start = config.train.init_policy  # a given start (or a resumed run's own) replaces the source's
-        if not start:
-            # The start is the source's training, not its refine stages: runs/s5/s3-from-s1r (docs/research-log.md)
-            # started from a refined scenario-1 policy and merged behind V2.
-            plain = dataclasses.replace(config, refine=RefineConfig())
-            if source_run is None or not training_done(plain, source, source_run, source_episodes):
-                source_run = curriculum_dir(run_dir, source)
-                if not training_done(plain, source, source_run, source_episodes):
-                    discard_unstarted(source_run)
-                    print(f"scenario {scenario} starts from a scenario-{source} policy (curriculum.scenario_3_from): "
-                          f"training scenario {source} first in {source_run}", file=sys.stderr, flush=True)
-                    train_and_refine(plain, source, algo, seed, source_run, episodes=source_episodes,
-                                     resume=(source_run / CHECKPOINT_NAME).exists(), progress=progress)
-            start = Path(source_run)
-        config = curriculum_config(config, start)
-    if not (resume and run_finished(config, run_dir, total)):
-        train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
-    else:  # reused (no learning difference): its config.toml names the stages now chained to it (final_policy)
-        _record_config(run_dir, config)
-    previous = run_dir
-    for where, stage_cfg, n in _stage_chain(config, run_dir):
-        if not run_finished(stage_cfg, where, n):
-            discard_unstarted(where)  # a stage stopped before its first checkpoint starts over
-            started = (where / CHECKPOINT_NAME).exists()
-            train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
-        previous = where
-    return previous
-
-
-def _record_config(run_dir: Path, config: Config) -> None:
-    """Write ``config`` as ``run_dir``'s config.toml where it differs, as a resumed ``train`` does."""
-    from hybridlane.agents.checkpoint import atomic_write_bytes
-
-    text = to_toml(config)
-    path = run_dir / "config.toml"
-    try:
-        if path.read_text() == text:
-            return
-    except OSError:
-        pass
-    atomic_write_bytes(path, text.encode())
-
-
-def _stage_chain(config: Config, run_dir: Path):
-    """(directory, config, episodes) of each refine stage of the run in ``run_dir``, its config starting
-    from the stage before's policy; with ``refine.exam_tolerance_over = chain`` the stages after the first
-    get their exam floor from the first stage's exam, read once the caller has moved past that stage."""
-    import dataclasses
-
-    previous, floor = Path(run_dir), 0
-    for k, (name, stage_cfg, n) in enumerate(refine_stages(config)):
-        where = stage_dir(run_dir, name)
-        stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(
-            stage_cfg.train, init_policy=str(previous), exam_floor=floor))
-        yield where, stage_cfg, n
-        if k == 0 and config.refine.exam_tolerance_over == "chain" and stage_cfg.train.exam_episodes:
-            floor = chain_exam_floor(where, stage_cfg.train.exam_tolerance)
-        previous = where
-
-
-def chain_exam_floor(first_stage: str | Path, tolerance: int) -> int:
-    """``refine.exam_tolerance_over = chain``: the exam floor of a chain's later stages, the exam successes
-    of the first stage's start (its check at episode 0, on the exam's starts, which are the same in every
-    stage of a run) minus ``tolerance``."""
-    path = Path(first_stage) / EXAM_NAME
-    try:
-        exam = json.loads(path.read_text())
-        start = next(c for c in exam["candidates"] if c["episode"] == 0)
-        return max(0, int(start["exam_score"][0]) - tolerance)
-    except (OSError, ValueError, KeyError, TypeError, StopIteration) as err:
-        raise UsageError(f"{path}: the first refine stage's exam has no row for its start ({err!r})") from None
-
-
 def discard_unstarted(run_dir: str | Path) -> None:
     """Clear what a run interrupted before its first checkpoint left in ``run_dir`` (there is nothing to
     resume from: it starts over). Only the files ``train`` writes go; a directory with a checkpoint is left
@@ -892,7 +488,7 @@ def discard_unstarted(run_dir: str | Path) -> None:
         shutil.rmtree(path, ignore_errors=True)
 
 
-def _refuse_a_held_run(run_dir: Path) -> None:
+def refuse_a_held_run(run_dir: Path) -> None:
     """A run that does not resume must not start in a directory that holds one."""
     from hybridlane.agents.checkpoint import CHECKPOINT_NAME
 
@@ -1131,6 +727,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         cfg = with_overrides(load_config(args.config, args.preset), args.set)
     # --episodes is every training's budget here, the curriculum's source scenario's too (a short try stays short)
+    from hybridlane.experiments.refine import train_and_refine
+
     run_dir = train_and_refine(cfg, args.scenario, args.algo or cfg.agent.algo, args.seed, args.out,
                                episodes=args.episodes, resume=args.resume, progress=not args.no_progress,
                                source_episodes=args.episodes)

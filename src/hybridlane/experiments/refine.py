@@ -1,0 +1,213 @@
+"""The runs chained around one training (config sections ``refine`` and ``curriculum``).
+
+``train_and_refine`` is what ``hybridlane train`` and ``reproduce`` run: a scenario with a
+``curriculum_source`` first trains (or takes) that scenario's policy and starts from it; then ``train``;
+then each refine stage (``refine_stages``), a training run of its own in ``stage_dir(run, name)`` that
+starts from the policy the stage before kept, under the evaluation's metrics (docs/agent.md,
+"Training loop"; docs/research-log.md, "Refining under the metrics" and after). ``final_run_dir`` is
+where the run's final policy is.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from hybridlane.config import Config, to_toml
+from hybridlane.experiments import UsageError
+from hybridlane.experiments.checks import EXAM_NAME
+from hybridlane.experiments.train import (
+    curriculum_source, discard_unstarted, episode_budget, refuse_a_held_run, run_finished, train,
+)
+
+
+def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
+    """The refine stages of a run's config, in order: (name, the stage's config, episodes).
+
+    A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
+    ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
+    in the inverse-TTC stage, margins, R3's and R4's scales, the training starts' perturbation scale and
+    the safety filter),
+    ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
+    ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
+    inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
+    import dataclasses
+
+    from hybridlane.config import RefineConfig
+
+    r = cfg.refine
+    tolerance = max(cfg.train.exam_tolerance, r.exam_tolerance)
+    base = dataclasses.replace(
+        cfg, refine=RefineConfig(), train=dataclasses.replace(
+            cfg.train, exam_tolerance=tolerance, exam_episodes=r.exam_episodes or cfg.train.exam_episodes),
+        agent=dataclasses.replace(cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0,
+                                  smoothness_temporal=r.smoothness_temporal or cfg.agent.smoothness_temporal))
+    comfort = dataclasses.replace(base, reward=dataclasses.replace(
+        base.reward, weights=dataclasses.replace(base.reward.weights, comfort=r.comfort_weight)),
+        train=dataclasses.replace(base.train, margin_measures=(
+            base.train.margin_measures if r.comfort_stage_margin == "both" else r.comfort_stage_margin)))
+    weights = comfort.reward.weights
+    hinge = dataclasses.replace(comfort, train=dataclasses.replace(
+        base.train, perturb_scale=base.train.perturb_scale * r.perturb_scale), dynamics=dataclasses.replace(
+        comfort.dynamics, shield_inverse_ttc=r.shield_inverse_ttc or comfort.dynamics.shield_inverse_ttc),
+        reward=dataclasses.replace(
+        comfort.reward, inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
+        inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
+        weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
+                                    lane_keeping=weights.lane_keeping * r.lane_keeping_scale,
+                                    car_following=weights.car_following * r.car_following_scale)))
+    stages = [("comfort", comfort, r.comfort_episodes)]
+    thresholds = hinge_thresholds(r)  # each stage's reward.inverse_ttc_threshold
+    for i, threshold in enumerate(thresholds, start=1):
+        name = "inverse-ttc" if len(thresholds) == 1 else f"inverse-ttc-{i}"
+        stages.append((name, dataclasses.replace(hinge, reward=dataclasses.replace(
+            hinge.reward, inverse_ttc_threshold=threshold)), r.inverse_ttc_episodes))
+    stages = [stage for stage in stages if stage[2] > 0]
+    if stages and r.last_exam_tolerance >= 0:  # the last stage's winner is the run's policy
+        name, last, n = stages[-1]
+        stages[-1] = (name, dataclasses.replace(last, train=dataclasses.replace(
+            last.train, exam_tolerance=r.last_exam_tolerance)), n)
+    return stages
+
+
+def hinge_thresholds(refine) -> list[float]:
+    """The hinge threshold of each inverse-TTC stage (1/s): ``refine.inverse_ttc_threshold_first`` stepping
+    down geometrically to ``refine.inverse_ttc_threshold`` over ``refine.inverse_ttc_stages`` stages
+    (0.2, 0.126, 0.08 for three; pretrained:s3's chain took 0.2, 0.12, 0.08), else that threshold in each."""
+    n, last, first = refine.inverse_ttc_stages, refine.inverse_ttc_threshold, refine.inverse_ttc_threshold_first
+    if not first or n < 2:
+        return [last] * n
+    return [first * (last / first) ** (i / (n - 1)) for i in range(n)]
+
+
+def stage_dir(run_dir: str | Path, name: str) -> Path:
+    """Where a run keeps its refine stage ``name``."""
+    return Path(run_dir) / f"refine-{name}"
+
+
+def curriculum_dir(run_dir: str | Path, source: int) -> Path:
+    """Where a run trains the scenario ``source`` it starts from (``curriculum_source``)."""
+    return Path(run_dir) / f"from-s{source}"
+
+
+def curriculum_config(cfg: Config, start_policy: str | Path) -> Config:
+    """The config of a run that starts from ``start_policy``: ``train.init_policy`` and the curriculum's epsilon."""
+    import dataclasses
+
+    c = cfg.curriculum
+    return dataclasses.replace(
+        cfg, train=dataclasses.replace(cfg.train, init_policy=str(start_policy)),
+        agent=dataclasses.replace(cfg.agent, epsilon_start=c.epsilon_start, epsilon_decay_episodes=c.epsilon_decay_episodes))
+
+
+def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
+    """The directory of the run's final policy: its last refine stage's, else its own."""
+    stages = refine_stages(cfg)
+    return stage_dir(run_dir, stages[-1][0]) if stages else Path(run_dir)
+
+
+def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int | None = None) -> bool:
+    """Whether the run and every refine stage of it have trained all their episodes."""
+    total = episode_budget(cfg, scenario) if episodes is None else int(episodes)
+    if curriculum_source(cfg, scenario):  # train_and_refine trains such a run with the curriculum's config
+        cfg = curriculum_config(cfg, cfg.train.init_policy)
+    return run_finished(cfg, run_dir, total) and all(
+        run_finished(stage_cfg, where, n) for where, stage_cfg, n in _stage_chain(cfg, Path(run_dir)))
+
+
+def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Path,
+                     episodes: int | None = None, resume: bool = False, progress: bool = True,
+                     source_run: str | Path | None = None, source_episodes: int | None = None) -> Path:
+    """``train``, then each refine stage (``refine_stages``) in ``stage_dir(out_dir, name)``, each from
+    the policy the one before kept; returns the directory of the final policy (``final_run_dir``).
+
+    A scenario with a ``curriculum_source`` starts from the policy of that scenario's training (not of
+    its refine stages): ``source_run``'s when it is a finished run of this config and seed
+    (``source_episodes`` long), else one trained first in ``curriculum_dir(out_dir, source)``; a
+    ``train.init_policy`` in ``config`` is the start instead.
+    ``episodes`` is the scenario's own training, not the source's.
+    With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes; a stage or
+    source interrupted before its first checkpoint starts over (``discard_unstarted``)."""
+    import dataclasses
+
+    from hybridlane.agents.checkpoint import CHECKPOINT_NAME
+    from hybridlane.config import RefineConfig
+
+    total = episode_budget(config, scenario) if episodes is None else int(episodes)
+    run_dir = Path(out_dir)
+    source = curriculum_source(config, scenario)
+    if source:
+        if not resume:
+            refuse_a_held_run(run_dir)  # before the source trains, not after
+        start = config.train.init_policy  # a given start (or a resumed run's own) replaces the source's
+        if not start:
+            # The start is the source's training, not its refine stages: runs/s5/s3-from-s1r (docs/research-log.md)
+            # started from a refined scenario-1 policy and merged behind V2.
+            plain = dataclasses.replace(config, refine=RefineConfig())
+            if source_run is None or not training_done(plain, source, source_run, source_episodes):
+                source_run = curriculum_dir(run_dir, source)
+                if not training_done(plain, source, source_run, source_episodes):
+                    discard_unstarted(source_run)
+                    print(f"scenario {scenario} starts from a scenario-{source} policy (curriculum.scenario_3_from): "
+                          f"training scenario {source} first in {source_run}", file=sys.stderr, flush=True)
+                    train_and_refine(plain, source, algo, seed, source_run, episodes=source_episodes,
+                                     resume=(source_run / CHECKPOINT_NAME).exists(), progress=progress)
+            start = Path(source_run)
+        config = curriculum_config(config, start)
+    if not (resume and run_finished(config, run_dir, total)):
+        train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
+    else:  # reused (no learning difference): its config.toml names the stages now chained to it (final_policy)
+        _record_config(run_dir, config)
+    previous = run_dir
+    for where, stage_cfg, n in _stage_chain(config, run_dir):
+        if not run_finished(stage_cfg, where, n):
+            discard_unstarted(where)  # a stage stopped before its first checkpoint starts over
+            started = (where / CHECKPOINT_NAME).exists()
+            train(stage_cfg, scenario, algo, seed, where, episodes=n, resume=started, progress=progress)
+        previous = where
+    return previous
+
+
+def _record_config(run_dir: Path, config: Config) -> None:
+    """Write ``config`` as ``run_dir``'s config.toml where it differs, as a resumed ``train`` does."""
+    from hybridlane.agents.checkpoint import atomic_write_bytes
+
+    text = to_toml(config)
+    path = run_dir / "config.toml"
+    try:
+        if path.read_text() == text:
+            return
+    except OSError:
+        pass
+    atomic_write_bytes(path, text.encode())
+
+
+def _stage_chain(config: Config, run_dir: Path):
+    """(directory, config, episodes) of each refine stage of the run in ``run_dir``, its config starting
+    from the stage before's policy; with ``refine.exam_tolerance_over = chain`` the stages after the first
+    get their exam floor from the first stage's exam, read once the caller has moved past that stage."""
+    import dataclasses
+
+    previous, floor = Path(run_dir), 0
+    for k, (name, stage_cfg, n) in enumerate(refine_stages(config)):
+        where = stage_dir(run_dir, name)
+        stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(
+            stage_cfg.train, init_policy=str(previous), exam_floor=floor))
+        yield where, stage_cfg, n
+        if k == 0 and config.refine.exam_tolerance_over == "chain" and stage_cfg.train.exam_episodes:
+            floor = chain_exam_floor(where, stage_cfg.train.exam_tolerance)
+        previous = where
+
+
+def chain_exam_floor(first_stage: str | Path, tolerance: int) -> int:
+    """``refine.exam_tolerance_over = chain``: the exam floor of a chain's later stages, the exam successes
+    of the first stage's start (its check at episode 0, on the exam's starts, which are the same in every
+    stage of a run) minus ``tolerance``."""
+    path = Path(first_stage) / EXAM_NAME
+    try:
+        exam = json.loads(path.read_text())
+        start = next(c for c in exam["candidates"] if c["episode"] == 0)
+        return max(0, int(start["exam_score"][0]) - tolerance)
+    except (OSError, ValueError, KeyError, TypeError, StopIteration) as err:
+        raise UsageError(f"{path}: the first refine stage's exam has no row for its start ({err!r})") from None
