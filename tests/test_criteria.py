@@ -146,6 +146,21 @@ def test_check_criteria_counts_and_compares():
     assert "longest spell off the ideal lane 20 s" in criteria.details_table(out)
 
 
+
+def test_misses_table_lists_each_missing_episode_and_how():
+    """The episodes that miss criteria 1-5, each with what it misses and the numbers behind it."""
+    policy = result([episode(S1), episode(S1, change_at=19.0), episode(S1, final_offset=0.5)], 0.2, 0.05)
+    out = criteria.check_criteria(policy, result([episode(S1)] * 3, 0.3, 0.10), 1, CFG)
+    rows = [line for line in criteria.misses_table(out).splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert [r.split(" | ")[0] for r in rows] == ["| 1", "| 2"]  # the unperturbed episode 0 passes
+    assert "no_lingering" in rows[0] and "20.0" in rows[0]  # the 20 s spell off the ideal lane
+    assert "lanes" in rows[1] and "0.500" in rows[1] and "ahead" in rows[1]  # ends 0.5 m off centre
+    assert rows[1].endswith("| - |")  # no settled time gap outside scenarios 2 and 4
+    assert "and 1 more" in criteria.misses_table(out, limit=1)
+    good = criteria.check_criteria(result([episode(S1)] * 2, 0.2, 0.05), result([episode(S1)] * 2, 0.3, 0.1), 1, CFG)
+    assert criteria.misses_table(good) == "Every episode passes criteria 1-5."
+
+
 def test_check_criteria_needs_every_table_and_the_same_episodes():
     policy = result([episode(S1)] * 2, 0.2, 0.05)
     with pytest.raises(ValueError, match="different episodes"):

@@ -1,11 +1,12 @@
 """Check a policy against the agent issue's criteria (experiments/criteria.py), beside MOBIL+IDM.
 
-    python tools/criteria.py POLICY --scenario N [--episodes 100] [--seed 1000]
+    python tools/criteria.py POLICY --scenario N [--episodes 100] [--seed 1000] [--misses 20]
 
 POLICY is anything ``hybridlane evaluate --policy`` takes (a run directory, a checkpoint,
 ``pretrained:sN``). Both controllers run the unperturbed episode and the same N perturbed
 ones under the policy's own config (as ``hybridlane evaluate --policy``); prints a markdown
-table: per criterion, the episodes that pass, whether it holds, and the numbers. MOBIL+IDM runs
+table: per criterion, the episodes that pass, whether it holds, and the numbers; then the episodes that
+miss any of criteria 1-5 and how (``--misses N`` rows at most). MOBIL+IDM runs
 without a safety filter the policy's config may have (``evaluate.reference_config``).
 """
 
@@ -15,7 +16,7 @@ import argparse
 import sys
 
 from hybridlane.config import preset
-from hybridlane.experiments.criteria import check_criteria, details_table
+from hybridlane.experiments.criteria import check_criteria, details_table, misses_table
 from hybridlane.experiments.evaluate import evaluate, make_controller, reference_config, trained_config
 
 
@@ -26,9 +27,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100, help="perturbed episodes (default 100)")
     parser.add_argument("--seed", type=int, default=1000, help="seed of the episodes' starts (default 1000)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--misses", type=int, default=20, help="list at most this many missing episodes (default 20)")
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.seed < 0:
-        parser.error("--episodes must be at least 1 and --seed non-negative")
+    if args.episodes < 1 or args.seed < 0 or args.misses < 0:
+        parser.error("--episodes must be at least 1, --seed and --misses non-negative")
     policy = make_controller(args.policy, args.scenario, preset("default"))
     cfg = trained_config(policy, preset("default"))
     ref = reference_config(cfg)
@@ -40,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.policy}, scenario {args.scenario}: the unperturbed episode and {args.episodes} perturbed "
           f"(seed {args.seed}); criteria {'hold' if result['holds'] else 'do NOT all hold'}\n")
     print(details_table(result))
+    print(f"\nEpisodes that miss criteria 1-5 (0 = unperturbed; the evaluation's seeds from {args.seed}):\n")
+    print(misses_table(result, limit=args.misses))
     return 0
 
 

@@ -249,3 +249,30 @@ def details_table(result: dict[str, Any]) -> str:
         passed = "–" if e["passed"] is None else f"{e['passed']}/{e['of']}"
         lines.append(f"| {TITLES[name]} | {passed} | {_yes(e['holds'])} | {numbers[name]} |")
     return "\n".join(lines)
+
+
+def misses_table(result: dict[str, Any], limit: int = 20) -> str:
+    """The episodes of a ``check_criteria`` result that miss any of criteria 1-5, as a markdown table:
+    the episode (0 = unperturbed), what it misses and the numbers that say how (lanes entered, final
+    offset, where V2 was at the crossing, the longest spell off the ideal lane, the settled time gap);
+    at most ``limit`` rows, then how many more."""
+    rows = []
+    for i, c in enumerate(result["per_episode"]):
+        missed = [name for name in EPISODE_CRITERIA if c[name] is False]
+        if not missed:
+            continue
+        safety = [what for what, flag in (("collision", c["collision"]), ("boundary exit", c["boundary_exit"])) if flag]
+        v2 = "-" if c["v2_relation"] is None else f"{c['v2_relation']} ({c['v2_dy']:+.1f} m)"
+        gap = ("-" if c["time_gap"] is None or not np.isfinite(c["time_gap_min"])  # scenarios 2 and 4 only
+               else f"{c['time_gap_min']:.2f}-{c['time_gap_max']:.2f}")
+        lanes = ", ".join(map(str, c["lanes_entered"])) or "none"
+        rows.append(f"| {i} | {', '.join(missed + safety)} | {lanes} | {c['final_offset']:.3f} | {v2} | "
+                    f"{c['linger_s']:.1f} | {gap} |")
+    if not rows:
+        return "Every episode passes criteria 1-5."
+    lines = ["| Episode | Misses | Lanes entered | Final offset (m) | V2 at the crossing | Longest spell off "
+             "the ideal lane (s) | Settled time gap (s) |", "|---|---|---|---|---|---|---|"]
+    lines += rows[:limit]
+    if len(rows) > limit:
+        lines.append(f"\n... and {len(rows) - limit} more episodes")
+    return "\n".join(lines)
