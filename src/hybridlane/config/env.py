@@ -41,7 +41,8 @@ class DynamicsConfig:
     shield_inverse_ttc: float = param(
         0.0, "1/s", "ours (the paper has no safety filter)", lo=0.0,
         doc="a safety filter (sim/shield.py): caps the ego's accelerations each decision so that Eq. 30's "
-            "inverse TTC to each car it closes on, predicted to the decision's end, is at most this; 0 is off "
+            "inverse TTC to each car it closes on, predicted (their accelerations held) at every physics step "
+            "of the decision, is at most this; 0 is off "
             "(the paper)",
     )
     shield_delta_1_margin: float = param(
