@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import hybridlane
 from hybridlane.envs import LaneChangeEnv
-from hybridlane.sim.observation import OBSERVATION_NAMES
+from hybridlane.sim.observation import OBSERVATION_NAMES, observation_names
 from hybridlane.sim.rewards import TERM_NAMES, weight_vector
 
 from conftest import place
@@ -146,6 +146,25 @@ def test_normalised_observation():
     named = dict(zip(OBSERVATION_NAMES, obs.tolist()))
     assert named["V1.dy"] == pytest.approx(-50.0 / 200.0)
     assert named["dp_r"] == pytest.approx(1.875 / 7.5)
+    assert env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_ego_speed_observation_appends_the_egos_own_speeds(normalize):
+    cfg = {"observation": {"ego_speed": True, "normalize": normalize}}
+    env, plain = LaneChangeEnv(scenario=1, config=cfg, preset="default"), LaneChangeEnv(scenario=1, preset="default")
+    names = observation_names(env.cfg)
+    assert names[-2:] == ("v_x0", "v_y0") and len(names) == 26 and env.observation_space.shape == (26,)
+    obs, _ = env.reset(seed=0)
+    plain.reset(seed=0)
+    scale = np.array([1.0, 20.0]) if normalize else np.ones(2)  # lateral_speed_max, longitudinal_speed_max
+    assert obs[-2:] == pytest.approx(np.array([0.0, 5.0]) / scale)  # Table 3: the ego starts at 5 m/s
+    # 5 physics steps of 0.1 s at a_x = 0.2, a_y = 0.5 m/s^2: v_x = 0.1 m/s, v_y = 5.25 m/s
+    obs, *_ = env.step((2, np.array([0.2, 0.5])))
+    obs_plain, *_ = plain.step((2, np.array([0.2, 0.5])))
+    assert obs[-2:] == pytest.approx(np.array([0.1, 5.25]) / scale)
+    if not normalize:
+        assert obs[:24] == pytest.approx(obs_plain)  # the paper's 24 values are unchanged
     assert env.observation_space.contains(obs)
 
 

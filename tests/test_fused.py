@@ -39,6 +39,8 @@ VARIANTS = [  # (preset, overrides): the options that change the step's arithmet
     ("default", {"reward": {"car_following_bound_scale": 3.0, "lane_keeping_cap": 1.2}}),
     ("default", {"reward": {"time_gap_tolerance": 0.1, "time_gap_cap": 0.7, "weights": {"time_gap": 30.0}}}),
     ("default", {"dynamics": {"shield_inverse_ttc": 0.1}}),  # the filter runs before either backend's step
+    ("default", {"observation": {"ego_speed": True}}),
+    ("paper", {"observation": {"ego_speed": True, "normalize": True}, **SHORT}),
 ]
 
 

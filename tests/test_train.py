@@ -434,6 +434,23 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
     with pytest.raises(UsageError, match="agent.algo"):
         train(with_overrides(tiny, [f"train.init_policy={first}"]), 1, "pdqn", 6, tmp_path / "algo", episodes=4,
               progress=False)
+    with pytest.raises(UsageError, match="observation.ego_speed"):
+        train(with_overrides(tiny, [f"train.init_policy={first}", "observation.ego_speed=true"]), 1, "mpdqn", 6,
+              tmp_path / "speeds", episodes=4, progress=False)
+
+
+def test_a_policy_that_observes_the_egos_speeds(tiny, tmp_path):
+    """observation.ego_speed: the networks take 26 inputs, the replay stores 26, and the policy acts on the
+    environment of its own configuration; a 24-value observation is refused by its shapes."""
+    cfg = with_overrides(tiny, ["observation.ego_speed=true"])
+    policy = load_policy(train(cfg, 1, "mpdqn", 5, tmp_path / "speeds", episodes=6, progress=False))
+    assert policy.config.observation.ego_speed
+    first_dense = policy.actor_params["params"]["Dense_0"]["kernel"]
+    assert first_dense.shape[0] == 4 * tiny.agent.conv_features + 6  # the encoded S1, S2's 4 values, 2 speeds
+    out = greedy_episode(policy, 1, policy.config)
+    assert out["length"] > 0
+    with pytest.raises(ValueError, match="observes 26 values"):
+        greedy_episode(policy, 1, with_overrides(policy.config, ["observation.ego_speed=false"]))
 
 
 def test_anchor_holds_a_fine_tune_near_its_start_and_needs_one(tiny, tmp_path):

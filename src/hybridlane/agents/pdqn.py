@@ -32,7 +32,7 @@ from hybridlane.config import AgentConfig
 NUM_DECISIONS = 3  # k in {0, 1, 2} (Table 1)
 PARAM_DIM = 2  # (a_x lateral, a_y longitudinal)
 NUM_ROLES, ROLE_FEATURES, ROAD_FEATURES = 4, 5, 4  # S1 = 4 x 5, S2 = 4 (Eq. 1-2, 6)
-OBS_DIM = NUM_ROLES * ROLE_FEATURES + ROAD_FEATURES  # 24
+OBS_DIM = NUM_ROLES * ROLE_FEATURES + ROAD_FEATURES  # 24; 26 with observation.ego_speed (the agent's obs_dim)
 
 
 # ---------------------------------------------------------------------------
@@ -43,7 +43,8 @@ class Encoder(nn.Module):
 
     A 1-D convolution of kernel size 1 over the four neighbours: one encoder, shared by
     V1..V4, maps each neighbour's five features (S1) to ``features`` channels; the result is
-    joined with the road state S2. Fig. 3 is missing from the source, so this is our reading.
+    joined with the road state S2 (and the ego's speeds, where observed). Fig. 3 is missing from
+    the source, so this is our reading.
     """
 
     features: int
@@ -53,7 +54,7 @@ class Encoder(nn.Module):
         batch = s.shape[:-1]
         s1 = s[..., : NUM_ROLES * ROLE_FEATURES].reshape(batch + (NUM_ROLES, ROLE_FEATURES))
         h = nn.relu(nn.Conv(self.features, kernel_size=(1,), name="conv")(s1))  # [..., 4, F]
-        return jnp.concatenate([h.reshape(batch + (NUM_ROLES * self.features,)), s[..., -ROAD_FEATURES:]], -1)
+        return jnp.concatenate([h.reshape(batch + (NUM_ROLES * self.features,)), s[..., NUM_ROLES * ROLE_FEATURES:]], -1)
 
 
 class Actor(nn.Module):
@@ -132,18 +133,21 @@ class TrainState(NamedTuple):
 class PDQN:
     """P-DQN, or MP-DQN when ``cfg.algo == "mpdqn"``, for parameter ranges ``low``/``high`` [3, 2].
 
-    ``obs_scale`` [24] divides the observation inside every network (None = raw inputs).
+    ``obs_scale`` [obs_dim] divides the observation inside every network (None = raw inputs); ``obs_dim``
+    is 24, or 26 with the ego's speeds (``observation.ego_speed``).
     The methods are pure JAX functions of a ``TrainState``; ``act`` and ``update_many``
     are compiled once per input shape.
     """
 
-    def __init__(self, cfg: AgentConfig, low: np.ndarray, high: np.ndarray, obs_scale: np.ndarray | None = None):
+    def __init__(self, cfg: AgentConfig, low: np.ndarray, high: np.ndarray, obs_scale: np.ndarray | None = None,
+                 obs_dim: int = OBS_DIM):
         self.cfg = cfg
+        self.obs_dim = obs_dim if obs_scale is None else len(obs_scale)
         self.multipass = cfg.algo == "mpdqn"
         self.low = jnp.asarray(low, jnp.float32)  # [3, 2]
         self.high = jnp.asarray(high, jnp.float32)
         self.bound = jnp.maximum(jnp.abs(self.low), jnp.abs(self.high)).max(axis=0)  # (a_x^b, a_y^b)
-        self.obs_scale = jnp.ones(OBS_DIM, jnp.float32) if obs_scale is None else jnp.asarray(obs_scale, jnp.float32)
+        self.obs_scale = jnp.ones(self.obs_dim, jnp.float32) if obs_scale is None else jnp.asarray(obs_scale, jnp.float32)
         self.actor_net = Actor(cfg.conv_features, cfg.hidden_size, cfg.hidden_layers)
         self.critic_net = Critic(cfg.conv_features, cfg.hidden_size, cfg.hidden_layers)
 
@@ -161,7 +165,7 @@ class PDQN:
     # -- initialisation -------------------------------------------------------
     def _init(self, key: jax.Array) -> TrainState:
         k_actor, k_critic = jax.random.split(key)
-        s = jnp.zeros((1, OBS_DIM), jnp.float32)
+        s = jnp.zeros((1, self.obs_dim), jnp.float32)
         actor = self.actor_net.init(k_actor, s)
         critic = self.critic_net.init(k_critic, s, jnp.zeros((1, NUM_DECISIONS, PARAM_DIM), jnp.float32))
         copy = lambda tree: jax.tree.map(jnp.copy, tree)  # targets start equal, in their own buffers

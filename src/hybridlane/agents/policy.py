@@ -29,20 +29,21 @@ def build_agent(cfg: Config):
     training runs and policies of one configuration reuse its compiled functions.
     """
     from hybridlane.sim.actions import parameter_bounds
-    from hybridlane.sim.observation import normalisation_scale
+    from hybridlane.sim.observation import observation_scale, observation_size
 
     low, high = parameter_bounds(cfg.dynamics)
-    scale = normalisation_scale(cfg) if cfg.agent.scale_inputs and not cfg.observation.normalize else None
+    scale = observation_scale(cfg) if cfg.agent.scale_inputs and not cfg.observation.normalize else None
     as_key = lambda a: None if a is None else tuple(np.asarray(a, float).ravel().tolist())  # noqa: E731
-    return _shared_agent(cfg.agent, as_key(low), as_key(high), as_key(scale))
+    return _shared_agent(cfg.agent, as_key(low), as_key(high), as_key(scale), observation_size(cfg))
 
 
 @functools.lru_cache(maxsize=16)
-def _shared_agent(agent_cfg, low: tuple, high: tuple, scale: tuple | None):
+def _shared_agent(agent_cfg, low: tuple, high: tuple, scale: tuple | None, obs_dim: int):
     from hybridlane.agents.pdqn import PDQN
 
     shape = (3, 2)
-    return PDQN(agent_cfg, np.reshape(low, shape), np.reshape(high, shape), None if scale is None else np.array(scale))
+    return PDQN(agent_cfg, np.reshape(low, shape), np.reshape(high, shape), None if scale is None else np.array(scale),
+                obs_dim=obs_dim)
 
 
 class Policy:
@@ -82,11 +83,15 @@ class Policy:
         """Nothing to reset (batched evaluation, ``experiments.record.record_batch``)."""
 
     def act_batch(self, obs: np.ndarray, vehicles: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Greedy actions for observations [E, 24]: k [E] and (a_x, a_y) of that k [E, 2].
+        """Greedy actions for observations [E, 24] (26 with the ego's speeds): k [E] and (a_x, a_y) of that k [E, 2].
 
         ``vehicles`` (the batched ``info``) is accepted for the controller interface and unused.
         """
-        k, x = self.agent.greedy(self.actor_params, self.critic_params, np.asarray(obs, np.float32))
+        obs = np.asarray(obs, np.float32)
+        if obs.shape[-1] != self.agent.obs_dim:  # an environment of another observation.ego_speed
+            raise ValueError(f"this policy observes {self.agent.obs_dim} values (observation.ego_speed = "
+                             f"{self.config.observation.ego_speed}), the environment gave {obs.shape[-1]}")
+        k, x = self.agent.greedy(self.actor_params, self.critic_params, obs)
         k, x = np.asarray(k), np.asarray(x, np.float64)
         return k, x[np.arange(len(k)), k]
 

@@ -170,6 +170,11 @@ class ObservationConfig:
         doc="a missing neighbour sits this far ahead/behind in its lane at the ego's speed",
     )
     normalize: bool = param(False, "", "ours", doc="divide each element by a fixed scale (see observation.py)")
+    ego_speed: bool = param(
+        False, "", "ours (Eq. 1-8 have no such values)",
+        doc="append the ego's own speeds (v_x0, v_y0) to the 24 values: R3, the efficiency term and the time "
+            "gap depend on v_y0, which the paper's state gives only relative to neighbours",
+    )
 
 
 @dataclass(frozen=True)

@@ -7,22 +7,24 @@ from gymnasium import spaces
 
 from hybridlane.config import Config
 from hybridlane.sim.actions import NUM_DECISIONS
-from hybridlane.sim.observation import normalisation_scale
+from hybridlane.sim.observation import observation_scale
 
 
 def observation_bounds(cfg: Config) -> np.ndarray:
-    """A finite bound on |element| for each of the 24 values (raw units, before normalisation)."""
+    """A finite bound on |element| for each of the 24 values, then the ego's speeds if observed (raw units,
+    before normalisation)."""
     road = 2.0 * cfg.road.lane_width
     gap = cfg.road.section_length + cfg.observation.missing_gap + cfg.traffic.perturb_position
     dyn = cfg.dynamics
     per_role = [2.0 * road, gap, 2.0 * dyn.lateral_speed_max, dyn.longitudinal_speed_max, 1.0]
-    return np.array(per_role * 4 + [2.0 * road, 2.0 * road, 2.0 * road, 1.0])
+    ego = [dyn.lateral_speed_max, dyn.longitudinal_speed_max] if cfg.observation.ego_speed else []
+    return np.array(per_role * 4 + [2.0 * road, 2.0 * road, 2.0 * road, 1.0] + ego)
 
 
 def observation_space(cfg: Config) -> spaces.Box:
     bound = observation_bounds(cfg)
     if cfg.observation.normalize:
-        bound = bound / normalisation_scale(cfg)
+        bound = bound / observation_scale(cfg)
     bound = bound.astype(np.float32)
     return spaces.Box(-bound, bound, dtype=np.float32)
 

@@ -54,6 +54,7 @@ from hybridlane.experiments.checks import (
     CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, candidate_path, check_baseline, check_means, check_score, check_seed,
     env_seed, exam_seed, exam_winner, rank_candidates, run_checks,
 )
+from hybridlane.sim.observation import observation_size
 
 HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 
@@ -185,7 +186,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     if tc.init_policy and not resume:
         state, start_digest = _initial_networks(state, cfg, tc.init_policy)
     anchor = _anchor(cfg, state)
-    buffer = ReplayBuffer(cfg.agent.replay_size)
+    buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg))
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0}
     if resume:
         if not ckpt_path.is_file():
@@ -498,7 +499,7 @@ def refuse_a_held_run(run_dir: Path) -> None:
 
 def _policy_networks(state, cfg: Config, spec: str):
     """A trained policy's actor and critic in the shapes of ``state``'s networks, and its digest; a policy
-    of another algorithm, observation scaling or decision step than ``cfg``'s is a UsageError."""
+    of another algorithm, observation (scaling, ego speeds) or decision step than ``cfg``'s is a UsageError."""
     import jax
 
     from hybridlane.agents.checkpoint import restore_tree
@@ -508,6 +509,7 @@ def _policy_networks(state, cfg: Config, spec: str):
     theirs, ours = policy.config, cfg
     for name, a, b in (("agent.algo", policy.algo, ours.agent.algo),
                        ("observation.normalize", theirs.observation.normalize, ours.observation.normalize),
+                       ("observation.ego_speed", theirs.observation.ego_speed, ours.observation.ego_speed),
                        ("dynamics.decision_steps", theirs.dynamics.decision_steps, ours.dynamics.decision_steps)):
         if a != b:
             raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")

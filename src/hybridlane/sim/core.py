@@ -31,7 +31,8 @@ from hybridlane.sim.events import boundary_exit_rows, collision_rows, end_of_sec
 from hybridlane.sim.kinematics import integrate_rows, speed_bounds
 from hybridlane.sim.neighbours import ideal_lane_rows, role_keys, role_rows
 from hybridlane.sim.observation import (OBSERVATION_SIZE, assemble_rows, neighbour_rows, normalisation_scale,
-                                        road_rows, sentinel_table)
+                                        observation_scale, observation_size, road_rows, sentinel_table,
+                                        with_ego_speed)
 from hybridlane.sim.scenarios import AccelerationProfile, Scenario, initial_state, perturbation_size
 from hybridlane.sim.shield import InverseTTCShield
 from hybridlane.sim.traffic import ScriptedTraffic
@@ -53,7 +54,7 @@ def _fused_module():
 class StepResult:
     """What one decision step produced for every environment (arrays with leading axis E)."""
 
-    obs: np.ndarray  # [E, 24] float32
+    obs: np.ndarray  # [E, 24] float32 ([E, 26] with observation.ego_speed)
     reward: np.ndarray  # [E] weighted total (Eq. 19) plus terminal penalty, scaled if reward.scale_output
     terminated: np.ndarray  # [E] bool
     truncated: np.ndarray  # [E] bool
@@ -117,6 +118,8 @@ class Simulation:
         self._weighted_rows = nonzero if nonzero.size else np.array([0])
         self._weight_column = self._weights[self._weighted_rows, None]
         self._scale = normalisation_scale(cfg) if cfg.observation.normalize else None
+        self._ego_speed = cfg.observation.ego_speed  # two values after the 24 (observation.py)
+        self._full_scale = observation_scale(cfg) if cfg.observation.normalize else None
         self._out_scale = cfg.reward.training_scale if cfg.reward.scale_output else 1.0
         # constants of the hot path, read once here rather than from the config every step
         road, dyn, rc = cfg.road, cfg.dynamics, cfg.reward
@@ -155,7 +158,7 @@ class Simulation:
         self._start = None  # see _unperturbed_start
         self.state = initial_state(scenario, cfg, num_envs)
         self.profile = AccelerationProfile.from_uniforms(cfg, np.full((num_envs, AccelerationProfile.size(cfg)), 0.5))
-        self.obs = np.zeros((num_envs, OBSERVATION_SIZE), np.float32)  # [E, 24] after the last reset/step
+        self.obs = np.zeros((num_envs, observation_size(cfg)), np.float32)  # [E, 24 or 26] after the last reset/step
         self._lanes = np.ones((n, num_envs), np.int64)  # [N, E] after the last reset/step
         self.ideal_lanes = np.ones(num_envs, np.int64)  # [E] n_0* after the last reset/step
         self.roles = np.full((num_envs, 4), -1, np.int64)  # [E, 4] V1..V4 after the last reset/step
@@ -228,9 +231,14 @@ class Simulation:
             obs, lanes = np.empty((m, OBSERVATION_SIZE), np.float32), np.empty((n, m), np.int64)
             target, roles = np.empty(m, np.int64), np.empty((4, m), np.int64)
             self._fused.perceive_kernel(data, self._cf, self._ci, obs, lanes, target, roles)
-            return obs, lanes, target, roles.T
+            return self._observed(obs, data), lanes, target, roles.T
         p = self._perceive(data, self._keys if m == self.num_envs else role_keys(n, m))
-        return assemble_rows(p.rows, self._scale), p.lanes, p.target, p.roles.T
+        return self._observed(assemble_rows(p.rows, self._scale), data), p.lanes, p.target, p.roles.T
+
+    def _observed(self, obs: np.ndarray, data: np.ndarray) -> np.ndarray:
+        """The observation of ``data`` [6, N, E] from its 24 values ``obs`` [E, 24]: the ego's speeds appended
+        if ``observation.ego_speed``."""
+        return with_ego_speed(obs, data[2:4, 0], self._full_scale) if self._ego_speed else obs
 
     def _perceive(self, data: np.ndarray, keys: np.ndarray, previous: np.ndarray | None = None) -> _Percept:
         """Lanes (Eq. 5), roles V1..V4, ideal lane (Eq. 7) and the 24 rows of S1, S2 of ``data`` [6, N, E].
@@ -341,7 +349,7 @@ class Simulation:
                 alive = ~ended
                 if np.logical_and.reduce(ended):
                     break
-        obs = assemble_rows(p.rows, self._scale)
+        obs = self._observed(assemble_rows(p.rows, self._scale), state.data)
         time_limit = state.t >= self._time_limit
         if self._section_terminates:
             terminated = ended
@@ -393,6 +401,7 @@ class Simulation:
             np.log2(logs, out=logs)
             f.finish_log_terms(self._log_args, self._log_mask, self._cf, self._ci, fo, bo, io, state.t)
         ideal, roles, lanes = io[f.O_IDEAL], io[f.O_ROLES:f.O_LANES].T, io[f.O_LANES:]
+        obs = self._observed(obs, state.data)
         self.obs, self._lanes, self.ideal_lanes, self.roles = obs, lanes, ideal, roles
         trajectory = {}
         if record:

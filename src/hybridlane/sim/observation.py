@@ -11,6 +11,14 @@
 with dp_r = x_0 (to the left/upper edge), dp_l = 2L - x_0 (to the right/lower edge),
 dp_c = |x_0 - p_c*| (to the ideal lane's centreline), dn_0 = n_0 - n_0*.
 
+With ``observation.ego_speed`` (ours, off in both presets) two values follow::
+
+    [v_x0, v_y0]              (m/s, m/s)
+
+the ego's own speeds. The paper's state has them only as differences to neighbours, and a
+missing neighbour's sentinel drives at the ego's speed, so without them the state does not
+determine R3 (Eq. 14-16), the efficiency term or the time gap, which all depend on v_y0.
+
 A missing neighbour is a sentinel (DECISIONS.md): ``observation.missing_gap`` ahead
 (leaders) or behind (followers) on the centreline of its role's lane, at the ego's
 longitudinal speed and with no lateral speed. Its |dy| is at least delta_2 and the
@@ -26,8 +34,9 @@ from hybridlane.sim.neighbours import ROLE_NAMES
 
 FEATURES = ("dx", "dy", "dvx", "dvy", "dn")
 ROAD_FEATURES = ("dp_r", "dp_l", "dp_c", "dn_0")
+EGO_SPEED_FEATURES = ("v_x0", "v_y0")  # observation.ego_speed
 OBSERVATION_NAMES: tuple[str, ...] = tuple(f"{r}.{f}" for r in ROLE_NAMES for f in FEATURES) + ROAD_FEATURES
-OBSERVATION_SIZE = len(OBSERVATION_NAMES)  # 24
+OBSERVATION_SIZE = len(OBSERVATION_NAMES)  # 24: the paper's state
 _LEADER_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])  # dy = y_0 - y_i is negative for a leader
 _ADJACENT = np.array([False, False, True, True])  # V3 and V4 are in the adjacent lane
 
@@ -100,6 +109,29 @@ def normalisation_scale(cfg: Config) -> np.ndarray:
     per_role = [road, cfg.observation.missing_gap, cfg.dynamics.lateral_speed_max,
                 cfg.dynamics.longitudinal_speed_max, 1.0]
     return np.array(per_role * 4 + [road, road, road, 1.0])
+
+
+def observation_names(cfg: Config) -> tuple[str, ...]:
+    """The names of the observation's values: the 24 of the paper, then the ego's speeds if enabled."""
+    return OBSERVATION_NAMES + (EGO_SPEED_FEATURES if cfg.observation.ego_speed else ())
+
+
+def observation_size(cfg: Config) -> int:
+    """24, or 26 with ``observation.ego_speed``."""
+    return len(observation_names(cfg))
+
+
+def observation_scale(cfg: Config) -> np.ndarray:
+    """``normalisation_scale`` over every value of the observation, the ego's speeds included."""
+    speeds = [cfg.dynamics.lateral_speed_max, cfg.dynamics.longitudinal_speed_max] if cfg.observation.ego_speed else []
+    return np.concatenate((normalisation_scale(cfg), speeds))
+
+
+def with_ego_speed(obs: np.ndarray, speeds: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
+    """The 24 values ``obs`` [E, 24] float32 followed by the ego's speeds ``speeds`` [2, E] (v_x0, v_y0)."""
+    if scale is not None:
+        speeds = speeds / scale[-2:, None]
+    return np.concatenate((obs, speeds.T.astype(np.float32)), axis=1)
 
 
 def assemble(block: np.ndarray, road: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
