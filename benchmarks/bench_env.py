@@ -5,6 +5,7 @@
     .venv/bin/python benchmarks/bench_env.py --backends numba   # the compiled kernel only
     .venv/bin/python benchmarks/bench_env.py --profile 5000 --presets paper   # where the time goes
     .venv/bin/python benchmarks/bench_env.py --cpu-time      # per second of CPU time, on a loaded machine
+    .venv/bin/python benchmarks/bench_env.py --set observation.ego_speed=true   # any config field, both presets
 
 What it measures (scenario 2, random actions, episode resets included), with each
 simulation backend (``--backends``): ``numba``, the compiled kernel of sim/fused.py (what
@@ -46,6 +47,15 @@ ACTION_BLOCK = 8192  # random single-env actions drawn in advance and cycled
 
 
 CLOCK = time.perf_counter  # --cpu-time: time.process_time (this process's CPU time, less disturbed by load)
+OVERRIDES: list[str] = []  # --set KEY=VALUE, applied on top of each preset
+
+
+def _config(preset: str):
+    """The preset with ``--set``'s overrides."""
+    from hybridlane.config import preset as get_preset
+    from hybridlane.config import with_overrides
+
+    return with_overrides(get_preset(preset), OVERRIDES)
 
 
 def _best_rate(run_chunk, seconds: float, repeats: int = 3) -> float:
@@ -91,7 +101,7 @@ def bench_single(preset: str, seconds: float, backend: str = "auto") -> float:
 
     import hybridlane
 
-    env = gym.make(hybridlane.ENV_ID, scenario=SCENARIO, preset=preset, backend=backend)
+    env = gym.make(hybridlane.ENV_ID, scenario=SCENARIO, config=_config(preset), backend=backend)
     rng = np.random.default_rng(0)
     box = env.action_space[1]
     ks = rng.integers(0, env.action_space[0].n, ACTION_BLOCK)
@@ -107,7 +117,7 @@ def bench_vector(preset: str, num_envs: int, seconds: float, backend: str = "aut
     import hybridlane
 
     vec = gym.make_vec(hybridlane.ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point",
-                       scenario=SCENARIO, preset=preset, backend=backend)
+                       scenario=SCENARIO, config=_config(preset), backend=backend)
     vec.reset(seed=0)
     rng = np.random.default_rng(0)
     box = vec.unwrapped.single_action_space[1]
@@ -153,7 +163,7 @@ def profile_single(preset: str, steps: int, top: int = 20, backend: str = "auto"
 
     import hybridlane
 
-    env = gym.make(hybridlane.ENV_ID, scenario=SCENARIO, preset=preset, backend=backend)
+    env = gym.make(hybridlane.ENV_ID, scenario=SCENARIO, config=_config(preset), backend=backend)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     box = env.action_space[1]
@@ -184,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backends", nargs="+", default=["numba", "numpy"], choices=["numba", "numpy"],
                         help="simulation backends (default both; the numba kernel is the default backend)")
     parser.add_argument("--no-highway", action="store_true", help="skip highway-env even if installed")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                        help="a config field on top of each preset (repeatable), e.g. observation.ego_speed=true")
     parser.add_argument("--cpu-time", action="store_true",
                         help="rate per second of this process's CPU time rather than wall time (a loaded machine)")
     parser.add_argument("--profile", type=int, metavar="STEPS", default=0,
@@ -195,6 +207,11 @@ def main(argv: list[str] | None = None) -> int:
     from hybridlane.config import preset as get_preset
 
     global CLOCK
+    OVERRIDES[:] = args.overrides
+    try:
+        _config("default")
+    except Exception as err:  # a bad --set: one line, exit 2
+        parser.error(str(err))
     if args.cpu_time:
         CLOCK = time.process_time
 
@@ -207,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     print(f"hybridlane environment benchmark: scenario {SCENARIO}, random actions, resets included, "
           f"best of 3 repeats of {args.seconds / 3:.2f} s of {'CPU' if args.cpu_time else 'wall'} time")
+    if OVERRIDES:
+        print(f"config overrides on each preset: {' '.join(OVERRIDES)}")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (figures are lower under load); "
           f"Python {platform.python_version()}, NumPy {np.__version__}")
