@@ -54,7 +54,8 @@ class Encoder(nn.Module):
         batch = s.shape[:-1]
         s1 = s[..., : NUM_ROLES * ROLE_FEATURES].reshape(batch + (NUM_ROLES, ROLE_FEATURES))
         h = nn.relu(nn.Conv(self.features, kernel_size=(1,), name="conv")(s1))  # [..., 4, F]
-        return jnp.concatenate([h.reshape(batch + (NUM_ROLES * self.features,)), s[..., NUM_ROLES * ROLE_FEATURES:]], -1)
+        rest = s[..., NUM_ROLES * ROLE_FEATURES:]  # S2, then the ego's speeds where observed
+        return jnp.concatenate([h.reshape(batch + (NUM_ROLES * self.features,)), rest], -1)
 
 
 class Actor(nn.Module):
@@ -147,7 +148,8 @@ class PDQN:
         self.low = jnp.asarray(low, jnp.float32)  # [3, 2]
         self.high = jnp.asarray(high, jnp.float32)
         self.bound = jnp.maximum(jnp.abs(self.low), jnp.abs(self.high)).max(axis=0)  # (a_x^b, a_y^b)
-        self.obs_scale = jnp.ones(self.obs_dim, jnp.float32) if obs_scale is None else jnp.asarray(obs_scale, jnp.float32)
+        ones = np.ones(self.obs_dim)
+        self.obs_scale = jnp.asarray(ones if obs_scale is None else obs_scale, jnp.float32)
         self.actor_net = Actor(cfg.conv_features, cfg.hidden_size, cfg.hidden_layers)
         self.critic_net = Critic(cfg.conv_features, cfg.hidden_size, cfg.hidden_layers)
 
