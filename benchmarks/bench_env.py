@@ -204,13 +204,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.seconds <= 0 or any(n < 1 for n in args.sizes):
         parser.error("--seconds and --sizes must be positive")
 
+    from hybridlane.config import ConfigError
     from hybridlane.config import preset as get_preset
 
     global CLOCK
     OVERRIDES[:] = args.overrides
     try:
         _config("default")
-    except Exception as err:  # a bad --set: one line, exit 2
+    except ConfigError as err:  # a bad --set: one line, exit 2
         parser.error(str(err))
     if args.cpu_time:
         CLOCK = time.process_time

@@ -146,7 +146,6 @@ def test_check_criteria_counts_and_compares():
     assert "longest spell off the ideal lane 20 s" in criteria.details_table(out)
 
 
-
 def test_misses_table_lists_each_missing_episode_and_how():
     """The episodes that miss criteria 1-5, each with what it misses and the numbers behind it."""
     policy = result([episode(S1), episode(S1, change_at=19.0), episode(S1, final_offset=0.5)], 0.2, 0.05)

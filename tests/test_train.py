@@ -441,7 +441,7 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
 
 def test_a_policy_that_observes_the_egos_speeds(tiny, tmp_path):
     """observation.ego_speed: the networks take 26 inputs, the replay stores 26, and the policy acts on the
-    environment of its own configuration; a 24-value observation is refused by its shapes."""
+    environment of its own configuration, and refuses a 24-value observation with a one-line error."""
     cfg = with_overrides(tiny, ["observation.ego_speed=true"])
     policy = load_policy(train(cfg, 1, "mpdqn", 5, tmp_path / "speeds", episodes=6, progress=False))
     assert policy.config.observation.ego_speed

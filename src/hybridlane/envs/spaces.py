@@ -7,7 +7,7 @@ from gymnasium import spaces
 
 from hybridlane.config import Config
 from hybridlane.sim.actions import NUM_DECISIONS
-from hybridlane.sim.observation import observation_scale
+from hybridlane.sim.observation import ego_speed_bounds, observation_scale
 
 
 def observation_bounds(cfg: Config) -> np.ndarray:
@@ -17,7 +17,7 @@ def observation_bounds(cfg: Config) -> np.ndarray:
     gap = cfg.road.section_length + cfg.observation.missing_gap + cfg.traffic.perturb_position
     dyn = cfg.dynamics
     per_role = [2.0 * road, gap, 2.0 * dyn.lateral_speed_max, dyn.longitudinal_speed_max, 1.0]
-    ego = [dyn.lateral_speed_max, dyn.longitudinal_speed_max] if cfg.observation.ego_speed else []
+    ego = list(ego_speed_bounds(cfg)) if cfg.observation.ego_speed else []
     return np.array(per_role * 4 + [2.0 * road, 2.0 * road, 2.0 * road, 1.0] + ego)
 
 

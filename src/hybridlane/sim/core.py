@@ -31,7 +31,7 @@ from hybridlane.sim.events import boundary_exit_rows, collision_rows, end_of_sec
 from hybridlane.sim.kinematics import integrate_rows, speed_bounds
 from hybridlane.sim.neighbours import ideal_lane_rows, role_keys, role_rows
 from hybridlane.sim.observation import (OBSERVATION_SIZE, assemble_rows, neighbour_rows, normalisation_scale,
-                                        observation_scale, observation_size, road_rows, sentinel_table,
+                                        ego_speed_bounds, observation_size, road_rows, sentinel_table,
                                         with_ego_speed)
 from hybridlane.sim.scenarios import AccelerationProfile, Scenario, initial_state, perturbation_size
 from hybridlane.sim.shield import InverseTTCShield
@@ -119,7 +119,7 @@ class Simulation:
         self._weight_column = self._weights[self._weighted_rows, None]
         self._scale = normalisation_scale(cfg) if cfg.observation.normalize else None
         self._ego_speed = cfg.observation.ego_speed  # two values after the 24 (observation.py)
-        self._full_scale = observation_scale(cfg) if cfg.observation.normalize else None
+        self._speed_scale = ego_speed_bounds(cfg) if cfg.observation.normalize else None
         self._out_scale = cfg.reward.training_scale if cfg.reward.scale_output else 1.0
         # constants of the hot path, read once here rather than from the config every step
         road, dyn, rc = cfg.road, cfg.dynamics, cfg.reward
@@ -238,7 +238,7 @@ class Simulation:
     def _observed(self, obs: np.ndarray, data: np.ndarray) -> np.ndarray:
         """The observation of ``data`` [6, N, E] from its 24 values ``obs`` [E, 24]: the ego's speeds appended
         if ``observation.ego_speed``."""
-        return with_ego_speed(obs, data[2:4, 0], self._full_scale) if self._ego_speed else obs
+        return with_ego_speed(obs, data[2:4, 0], self._speed_scale) if self._ego_speed else obs
 
     def _perceive(self, data: np.ndarray, keys: np.ndarray, previous: np.ndarray | None = None) -> _Percept:
         """Lanes (Eq. 5), roles V1..V4, ideal lane (Eq. 7) and the 24 rows of S1, S2 of ``data`` [6, N, E].

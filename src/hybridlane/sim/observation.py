@@ -121,16 +121,22 @@ def observation_size(cfg: Config) -> int:
     return len(observation_names(cfg))
 
 
+def ego_speed_bounds(cfg: Config) -> np.ndarray:
+    """(v_x0, v_y0)'s speed bounds (m/s): their Box bounds and, normalised, their divisors."""
+    return np.array([cfg.dynamics.lateral_speed_max, cfg.dynamics.longitudinal_speed_max])
+
+
 def observation_scale(cfg: Config) -> np.ndarray:
     """``normalisation_scale`` over every value of the observation, the ego's speeds included."""
-    speeds = [cfg.dynamics.lateral_speed_max, cfg.dynamics.longitudinal_speed_max] if cfg.observation.ego_speed else []
+    speeds = ego_speed_bounds(cfg) if cfg.observation.ego_speed else []
     return np.concatenate((normalisation_scale(cfg), speeds))
 
 
 def with_ego_speed(obs: np.ndarray, speeds: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
-    """The 24 values ``obs`` [E, 24] float32 followed by the ego's speeds ``speeds`` [2, E] (v_x0, v_y0)."""
+    """The 24 values ``obs`` [E, 24] float32 followed by the ego's speeds ``speeds`` [2, E] (v_x0, v_y0),
+    divided by ``scale`` [2] (``ego_speed_bounds``) where normalised."""
     if scale is not None:
-        speeds = speeds / scale[-2:, None]
+        speeds = speeds / scale[:, None]
     return np.concatenate((obs, speeds.T.astype(np.float32)), axis=1)
 
 
