@@ -81,3 +81,18 @@ def test_errors():
         buf.add(obs=np.zeros((1, 24)))
     with pytest.raises(ValueError, match="capacity"):
         ReplayBuffer(5).load_state_dict(buf.state_dict())
+
+
+def test_costs_ride_with_their_rows_and_round_trip():
+    buf = ReplayBuffer(6, cost_dim=2)
+    r = rows(0, 9)
+    buf.add(**r, costs=np.stack([-r["reward"], -2 * r["reward"]], 1))  # 0..8 into 6 slots
+    batch = buf.sample(np.random.default_rng(1), 32)
+    np.testing.assert_array_equal(batch["costs"], np.stack([-batch["reward"], -2 * batch["reward"]], -1))
+    other = ReplayBuffer(6, cost_dim=2)
+    other.load_state_dict(buf.state_dict())
+    np.testing.assert_array_equal(other.data["costs"], buf.data["costs"])
+    with pytest.raises(ValueError, match="fields"):
+        buf.add(**rows(9, 1))  # a buffer with costs needs them on every row
+    with pytest.raises(ValueError, match="'costs' is missing"):
+        ReplayBuffer(8, cost_dim=2).load_state_dict(ReplayBuffer(8).state_dict())

@@ -907,3 +907,82 @@ def test_evaluate_takes_a_runs_final_stage(tiny, tmp_path, capsys):
     staged = train_and_refine(with_overrides(tiny, ["refine.inverse_ttc_episodes=4"]), 1, "mpdqn", 5, plain,
                               episodes=4, resume=True, progress=False)
     assert episodes_done(plain) == 4 and final_policy(str(plain)) == str(staged) == str(plain / "refine-inverse-ttc")
+
+
+def test_dual_update_moves_a_multiplier_by_its_measure_over_the_target():
+    from hybridlane.experiments.train import dual_update
+
+    # C 0.6 against a target of 0.5 x MOBIL+IDM's 0.8 = 0.4: ratio 1.5, weight x 1.5 ** 0.5
+    assert dual_update(2.0, 0.6, 0.8, 0.5, 0.5, 0.1, 100.0) == pytest.approx(2.0 * 1.5 ** 0.5)
+    assert dual_update(2.0, 0.2, 0.8, 0.5, 0.5, 0.1, 100.0) == pytest.approx(2.0 * 0.5 ** 0.5)  # below: lowered
+    assert dual_update(2.0, 0.4, 0.8, 0.5, 0.5, 0.1, 100.0) == pytest.approx(2.0)  # on target: unchanged
+    assert dual_update(2.0, 0.0, 0.8, 0.5, 0.5, 0.1, 100.0) == pytest.approx(2.0 * 0.5 ** 0.5)  # ratio >= 1/2
+    assert dual_update(2.0, 8.0, 0.8, 0.5, 0.5, 0.1, 100.0) == pytest.approx(2.0 * 2.0 ** 0.5)  # and <= 2
+    assert dual_update(2.0, 0.0, 0.8, 0.5, 0.5, 1.5, 100.0) == 1.5  # never under the floor
+    assert dual_update(90.0, 8.0, 0.8, 0.5, 0.5, 0.1, 100.0) == 100.0  # nor over the ceiling
+    assert dual_update(2.0, 0.6, 0.8, 0.5, 0.0, 0.1, 100.0) == pytest.approx(2.0)  # rate 0: a fixed weight
+
+
+def test_dual_measure_of_each_constrained_term():
+    from hybridlane.experiments.train import dual_measure
+
+    baseline = {"comfort": 0.3, "max_inverse_ttc": 0.1}
+    checks = [{"comfort": 0.2, "max_inverse_ttc": 0.05, "criteria": {"time_gap": True}},
+              {"comfort": 0.4, "max_inverse_ttc": 0.15, "criteria": {"time_gap": False}},
+              {"comfort": 0.6, "max_inverse_ttc": 0.10, "criteria": {"time_gap": False}},
+              {"comfort": 0.2, "max_inverse_ttc": 0.10, "criteria": {"time_gap": True}}]
+    assert dual_measure("comfort", checks, baseline) == pytest.approx((0.35, 0.3))
+    assert dual_measure("inverse_ttc", checks, baseline) == pytest.approx((0.1, 0.1))
+    assert dual_measure("time_gap", checks, baseline) == (0.5, 1.0)  # 2 of 4 miss criterion 5
+    for c in checks:
+        c["criteria"]["time_gap"] = None  # scenarios 1 and 3: no criterion 5, the weight stays
+    assert dual_measure("time_gap", checks, baseline) is None
+
+
+def test_dual_rewards_price_the_replay_at_the_current_weights():
+    from hybridlane.experiments.train import dual_rewards
+
+    batch = {"reward": np.array([[-1.0, 2.0]], np.float32), "costs": np.array([[[-3.0, -0.5], [0.0, -2.0]]], np.float32),
+             "k": np.array([[0, 1]])}
+    out = dual_rewards(batch, np.array([0.1, 0.01]))  # (weight now - configured) x training scale per term
+    np.testing.assert_allclose(out["reward"], [[-1.0 - 0.3 - 0.005, 2.0 - 0.02]], rtol=1e-6)
+    assert "costs" not in out and out["k"] is batch["k"] and "costs" in batch  # the replay's own arrays untouched
+
+
+def test_constraint_targets_adapt_the_weights_through_the_checks(tiny, tmp_path):
+    dual = ["train.check_success=criteria", "train.check_episodes=2", "train.comfort_target=0.01",
+            "train.inverse_ttc_target=100", "reward.weights.inverse_ttc=5", "train.dual_rate=0.5"]
+    cfg = with_overrides(tiny, dual)
+    rows = scalars(train(cfg, 1, "mpdqn", 5, tmp_path / "dual", episodes=12, progress=False))
+    checks = [r for r in rows if r["check_comfort"] != ""]
+    assert len(checks) == 3
+    weight, baseline = 0.3, None  # reward.weights.comfort of default: the multiplier's start and floor
+    from hybridlane.experiments.checks import check_baseline, check_seed
+
+    baseline = check_baseline(1, cfg, [0, check_seed(5, 1)], [False, True])
+    for r in checks:  # each check's step, from its own measure (C far above 1% of MOBIL+IDM's: raised)
+        ratio = min(float(r["check_comfort"]) / (0.01 * baseline["comfort"]), 2.0)  # a step's ratio is at most 2
+        weight = min(weight * ratio ** 0.5, 100.0)
+        assert float(r["comfort_weight"]) == pytest.approx(weight)
+    assert float(checks[-1]["comfort_weight"]) > 0.3
+    assert all(float(r["inverse_ttc_weight"]) == 5.0 for r in rows)  # far below its target: held at its floor
+    # the raised weight prices the training: the same episodes without the targets learn otherwise
+    plain = scalars(train(with_overrides(tiny, dual[:2] + ["reward.weights.inverse_ttc=5"]), 1, "mpdqn", 5,
+                          tmp_path / "plain", episodes=12, progress=False))
+    assert [r["return"] for r in plain[:4]] == [r["return"] for r in rows[:4]]  # before the first check
+    assert [r["critic_loss"] for r in plain[4:]] != [r["critic_loss"] for r in rows[4:]]
+    # and a resumed run repeats it, multipliers included (they are in the checkpoint)
+    half = train(cfg, 1, "mpdqn", 5, tmp_path / "half", episodes=8, progress=False)
+    assert scalars(train(cfg, 1, "mpdqn", 5, half, episodes=12, resume=True, progress=False)) == rows
+
+
+def test_constraint_targets_need_criteria_checks_and_a_weight():
+    from hybridlane.config import ConfigError
+
+    with pytest.raises(ConfigError, match="check_success"):
+        with_overrides(preset("default"), ["train.comfort_target=0.8", "train.check_success=lanes"])
+    with pytest.raises(ConfigError, match="reward.weights.inverse_ttc above 0"):
+        with_overrides(preset("default"), ["train.inverse_ttc_target=0.9"])
+    with pytest.raises(ConfigError, match="comfort_weight_max"):
+        with_overrides(preset("default"), ["train.comfort_target=0.8", "train.comfort_weight_max=0.1"])
+    assert with_overrides(preset("default"), ["train.comfort_target=0.8"]).train.comfort_target == 0.8

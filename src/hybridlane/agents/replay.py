@@ -4,6 +4,8 @@ A row is one decision step: ``(s, k, x, r, s', terminated)`` where ``x`` holds t
 parameters of every k [3, 2] (the P-DQN critic sees all of them), ``r`` is the
 training reward (scaled, Sec. 3) and ``terminated`` says not to bootstrap (a
 truncated step is stored with ``terminated = 0`` and its true last observation as s').
+With ``cost_dim`` > 0 a row also holds ``costs``: the unweighted sums of the reward terms whose
+weights training adapts (``train.comfort_target``), so a batch can be priced at the current weights.
 Sampling takes an explicit ``numpy.random.Generator`` so that a run's batches are a
 pure function of its seed and update counter (exact resume).
 """
@@ -16,10 +18,12 @@ FIELDS = ("obs", "k", "params", "reward", "next_obs", "terminated")
 
 
 class ReplayBuffer:
-    def __init__(self, capacity: int, obs_dim: int = 24, num_decisions: int = 3, param_dim: int = 2):
+    def __init__(self, capacity: int, obs_dim: int = 24, num_decisions: int = 3, param_dim: int = 2,
+                 cost_dim: int = 0):
         if capacity < 1:
             raise ValueError(f"replay capacity must be at least 1, got {capacity}")
         self.capacity = capacity
+        self.fields = FIELDS + (("costs",) if cost_dim else ())
         self.data = {
             "obs": np.zeros((capacity, obs_dim), np.float32),
             "k": np.zeros(capacity, np.int32),
@@ -28,6 +32,8 @@ class ReplayBuffer:
             "next_obs": np.zeros((capacity, obs_dim), np.float32),
             "terminated": np.zeros(capacity, np.float32),
         }
+        if cost_dim:
+            self.data["costs"] = np.zeros((capacity, cost_dim), np.float32)
         self.pos = 0  # next row to write
         self.size = 0  # rows filled
 
@@ -36,8 +42,8 @@ class ReplayBuffer:
 
     def add(self, **rows: np.ndarray) -> None:
         """Append a batch of rows (every field, same leading length n); the oldest are overwritten."""
-        if set(rows) != set(FIELDS):
-            raise ValueError(f"replay rows need exactly the fields {FIELDS}, got {tuple(rows)}")
+        if set(rows) != set(self.fields):
+            raise ValueError(f"replay rows need exactly the fields {self.fields}, got {tuple(rows)}")
         n = len(rows["k"])
         if n == 0:
             return
@@ -66,7 +72,9 @@ class ReplayBuffer:
         if int(state["capacity"]) != self.capacity:
             raise ValueError(f"replay capacity {int(state['capacity'])} in the checkpoint, {self.capacity} configured")
         size = int(state["size"])
-        for key in FIELDS:
+        for key in self.fields:
+            if key not in state:
+                raise ValueError(f"replay field {key!r} is missing")
             value = np.asarray(state[key])
             if value.shape != (size,) + self.data[key].shape[1:]:
                 raise ValueError(f"replay field {key!r} has shape {value.shape}, expected {(size,) + self.data[key].shape[1:]}")

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hybridlane.config.agent import AgentConfig, CurriculumConfig, RefineConfig, TrainConfig
+from hybridlane.config.agent import CONSTRAINED_TERMS, AgentConfig, CurriculumConfig, RefineConfig, TrainConfig
 from hybridlane.config.baseline import BaselineConfig
 from hybridlane.config.env import (
     DynamicsConfig,
@@ -221,6 +221,14 @@ def _check_consistency(cfg: Config) -> None:
             f"observation.missing_gap must be at least delta_2 and the headway d = {headway:g} m, "
             "so that a missing neighbour triggers no penalty"
         )
+    for term, target, ceiling in CONSTRAINED_TERMS:
+        if getattr(cfg.train, target) > 0:
+            if cfg.train.check_success != "criteria":
+                raise ConfigError(f"train.{target} needs train.check_success = \"criteria\" (the checks measure it)")
+            weight = getattr(rew.weights, term)
+            if not 0 < weight <= getattr(cfg.train, ceiling):
+                raise ConfigError(f"train.{target} needs reward.weights.{term} above 0 (the multiplier's start "
+                                  f"and floor) and at most train.{ceiling}")
     refine = cfg.refine
     if refine.inverse_ttc_threshold_first and refine.inverse_ttc_stages < 2:
         raise ConfigError("refine.inverse_ttc_threshold_first needs refine.inverse_ttc_stages of 2 or more")

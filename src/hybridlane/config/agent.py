@@ -187,6 +187,50 @@ class TrainConfig:
         0.3, "m", "issue 4 criterion", lo=0.0, lo_open=True,
         doc="greedy success: the ego ends within this lateral distance of the ideal lane's centre",
     )
+    # Criterion 6 as constraints (Lagrangian relaxation, as RCPO: Tessler et al. 2019): the weights of the
+    # comfort term and of the inverse-TTC term become multipliers that the checks adapt (train.dual_update).
+    comfort_target: float = param(
+        0.0, "", "ours (docs/research-log.md, session 18)", lo=0.0,
+        doc="with criteria checks: the checks' mean C (Eq. 29) as a multiple of MOBIL+IDM's on the same starts "
+            "that reward.weights.comfort is adapted towards at every check (raised while above, lowered while "
+            "below, never under its configured value); 0 = a fixed weight",
+    )
+    inverse_ttc_target: float = param(
+        0.0, "", "ours (docs/research-log.md, session 18)", lo=0.0,
+        doc="as comfort_target for the checks' mean maximum inverse TTC (Eq. 30) and reward.weights.inverse_ttc "
+            "(the hinge above reward.inverse_ttc_threshold); 0 = a fixed weight",
+    )
+    time_gap_target: float = param(
+        0.0, "", "ours (docs/research-log.md, session 18)", lo=0.0, hi=1.0,
+        doc="with criteria checks in scenarios 2 and 4: the share of check episodes that may miss criterion 5 "
+            "(the settled time gap), towards which reward.weights.time_gap is adapted as comfort_target's "
+            "weight is; 0 = a fixed weight",
+    )
+    dual_rate: float = param(
+        0.3, "", "ours (multiplicative dual ascent)", lo=0.0,
+        doc="each check multiplies an adapted weight by r ** dual_rate, r the checks' measure over its target "
+            "(C and inverse TTC as multiples of MOBIL+IDM's), held within 1/2 and 2: a measure 1.5 times its "
+            "target raises the weight by 13% per check, one at half of it or below lowers it by 19%",
+    )
+    comfort_weight_max: float = param(
+        100.0, "s^4/m^2", "ours", lo=0.0, lo_open=True,
+        doc="the comfort_target multiplier's ceiling (session 3: weights of 10-20 already make the agent "
+            "crawl or leave the road)",
+    )
+    inverse_ttc_weight_max: float = param(
+        10_000.0, "s", "ours", lo=0.0, lo_open=True,
+        doc="the inverse_ttc_target multiplier's ceiling",
+    )
+    time_gap_weight_max: float = param(
+        1_000.0, "", "ours", lo=0.0, lo_open=True,
+        doc="the time_gap_target multiplier's ceiling",
+    )
+
+
+# The reward terms whose weights train.*_target adapt: (term of reward.weights, target field, ceiling field).
+CONSTRAINED_TERMS = (("comfort", "comfort_target", "comfort_weight_max"),
+                     ("inverse_ttc", "inverse_ttc_target", "inverse_ttc_weight_max"),
+                     ("time_gap", "time_gap_target", "time_gap_weight_max"))
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from hybridlane.config import Config, ConfigError, load_config, to_flat_dict, to_toml, with_overrides
+from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
 from hybridlane.experiments.checks import (
     CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, candidate_path, check_baseline, check_means, check_score, check_seed,
@@ -105,6 +106,55 @@ def epsilon_at(cfg: Config, episode: int) -> float:
         return a.epsilon_end
     frac = min(1.0, episode / a.epsilon_decay_episodes)
     return a.epsilon_start + frac * (a.epsilon_end - a.epsilon_start)
+
+
+# Criteria 6 and 5 as constraints (train.comfort_target, ...; config.agent.CONSTRAINED_TERMS): the checks
+# measure each (dual_measure) and adapt its term's weight (dual_update), a Lagrangian relaxation as in RCPO.
+DUAL_STEP_RATIO = 2.0  # a check's measure over its target counts at most this far from 1 (either way)
+
+
+def dual_terms(cfg: Config) -> list[tuple[str, float, float, float]]:
+    """The adapted weights of ``cfg``: (term, target, floor = its configured weight, ceiling)."""
+    tc = cfg.train
+    return [(term, getattr(tc, target), getattr(cfg.reward.weights, term), getattr(tc, ceiling))
+            for term, target, ceiling in CONSTRAINED_TERMS if getattr(tc, target) > 0]
+
+
+def dual_measure(term: str, checks: list[dict[str, Any]], baseline: dict[str, float]) -> tuple[float, float] | None:
+    """A check's (measure, reference) for ``term``'s target: mean C or mean maximum inverse TTC and
+    MOBIL+IDM's on the same starts; for the time gap the share of episodes that miss criterion 5 (and 1).
+    None where the scenario has no such criterion (the time gap outside scenarios 2 and 4)."""
+    if term == "time_gap":
+        judged = [c["criteria"]["time_gap"] for c in checks if c["criteria"]["time_gap"] is not None]
+        return (sum(not ok for ok in judged) / len(judged), 1.0) if judged else None
+    name = "comfort" if term == "comfort" else "max_inverse_ttc"
+    return float(np.mean([c[name] for c in checks])), baseline[name]
+
+
+def dual_update(weight: float, measured: float, reference: float, target: float, rate: float, floor: float,
+                ceiling: float) -> float:
+    """One check's step of a multiplier (a Lagrangian's dual variable, multiplicative ascent).
+
+    ``measured`` over ``target x reference`` above 1 raises the weight, below 1 lowers it:
+    ``weight x ratio ** rate``, the ratio held within 1 / DUAL_STEP_RATIO and DUAL_STEP_RATIO (so a
+    measure of 0 or far off its target moves the weight by a bounded factor), the weight within
+    [floor, ceiling].
+    """
+    ratio = min(max(measured / (target * reference), 1.0 / DUAL_STEP_RATIO), DUAL_STEP_RATIO) if reference > 0 else 1.0
+    return float(min(max(weight * ratio ** rate, floor), ceiling))
+
+
+def dual_rewards(batch: dict[str, np.ndarray], extra: np.ndarray) -> dict[str, np.ndarray]:
+    """A replay batch's rewards under the current multipliers: stored reward + costs . extra.
+
+    The stored reward has the config's weights; ``extra`` [terms] is (current - configured weight) x
+    ``reward.training_scale`` per adapted term and ``costs`` [..., terms] their unweighted sums, so the
+    whole replay is priced at the multipliers of now, not at those of when it was stored.
+    """
+    out = dict(batch)
+    costs = out.pop("costs")
+    out["reward"] = out["reward"] + costs @ extra.astype(np.float32)
+    return out
 
 
 def _as_list(raw: Any) -> list:
@@ -186,8 +236,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     if tc.init_policy and not resume:
         state, start_digest = _initial_networks(state, cfg, tc.init_policy)
     anchor = _anchor(cfg, state)
-    buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg))
-    counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0}
+    duals = dual_terms(cfg)  # train.comfort_target, inverse_ttc_target: weights the checks adapt
+    buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg), cost_dim=len(duals))
+    counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0,
+                **{f"{term}_weight": floor for term, _, floor, _ in duals}}
     if resume:
         if not ckpt_path.is_file():
             raise UsageError(f"{run_dir}: nothing to resume (no {CHECKPOINT_NAME})")
@@ -263,6 +315,11 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         score = greedy["check_score"] = check_score(checks, baseline, measures=measures)
         if baseline is not None:
             greedy["check_metrics"] = check_means(checks, baseline)
+        for term, target, floor, ceiling in duals:  # the multipliers' step
+            measure = dual_measure(term, checks, baseline)
+            if measure is not None:
+                counters[f"{term}_weight"] = dual_update(counters[f"{term}_weight"], *measure, target, tc.dual_rate,
+                                                         floor, ceiling)
         payload = None
         if tc.keep_best and (best is None or score >= best["score"]):
             payload = jax.device_get(policy_payload(cfg, state, scenario, episode))
@@ -335,9 +392,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 final = obs_next
                 if "_final_obs" in info:  # same-step autoreset: the ended episodes' true last observation
                     final = np.where(info["_final_obs"][:, None], info["final_obs"], obs_next)
+                costs = {"costs": np.stack([info["reward_terms"][d[0]][alive] for d in duals], 1)} if duals else {}
                 buffer.add(obs=obs[alive], k=k[alive], params=x[alive],
                            reward=(info["reward_total"][alive] * scale).astype(np.float32),
-                           next_obs=final[alive], terminated=terminated[alive].astype(np.float32))
+                           next_obs=final[alive], terminated=terminated[alive].astype(np.float32), **costs)
                 n_new = int(alive.sum())
                 counters["transitions"] += n_new
                 ret += np.where(alive, info["reward_total"], 0.0)
@@ -352,8 +410,11 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     counters["pending"] += n_new * ratio
                     while counters["pending"] >= k_calls:
                         rng = np.random.default_rng([seed, 2, counters["update_calls"]])
-                        state, metrics = agent.update_many(state, buffer.sample(rng, cfg.agent.batch_size, k_calls),
-                                                           anchor)
+                        batch = buffer.sample(rng, cfg.agent.batch_size, k_calls)
+                        if duals:
+                            batch = dual_rewards(batch, np.array(
+                                [(counters[f"{d[0]}_weight"] - d[2]) * scale for d in duals]))
+                        state, metrics = agent.update_many(state, batch, anchor)
                         losses.append(metrics)
                         counters["update_calls"] += 1
                         counters["pending"] -= k_calls
@@ -376,6 +437,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     **{name: int(arr[i]) for name, arr in flags.items()},
                     "epsilon": eps, **loss, "updates": updates, "transitions": counters["transitions"],
                     "updates_per_s": (updates - updates_before) / round_s, "wall_s": wall,
+                    **{f"{d[0]}_weight": counters[f"{d[0]}_weight"] for d in duals},
                     **_greedy_columns(greedy if i == n_active - 1 else None),
                 }
                 writer.add(row)
