@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hybridlane.config.agent import CONSTRAINED_TERMS, AgentConfig, CurriculumConfig, RefineConfig, TrainConfig
+from hybridlane.config.agent import AgentConfig, CurriculumConfig, RefineConfig, TrainConfig
 from hybridlane.config.baseline import BaselineConfig
 from hybridlane.config.env import (
     DynamicsConfig,
@@ -221,14 +221,18 @@ def _check_consistency(cfg: Config) -> None:
             f"observation.missing_gap must be at least delta_2 and the headway d = {headway:g} m, "
             "so that a missing neighbour triggers no penalty"
         )
-    for term, target, ceiling in CONSTRAINED_TERMS:
-        if getattr(cfg.train, target) > 0:
-            if cfg.train.check_success != "criteria":
-                raise ConfigError(f"train.{target} needs train.check_success = \"criteria\" (the checks measure it)")
-            weight = getattr(rew.weights, term)
-            if not 0 < weight <= getattr(cfg.train, ceiling):
-                raise ConfigError(f"train.{target} needs reward.weights.{term} above 0 (the multiplier's start "
-                                  f"and floor) and at most train.{ceiling}")
+    # train.*_target (CONSTRAINED_TERMS): the checks measure them; each weight is its multiplier's start and floor
+    tc, w = cfg.train, rew.weights
+    if (tc.comfort_target or tc.inverse_ttc_target or tc.time_gap_target) and tc.check_success != "criteria":
+        raise ConfigError("train.check_success must be \"criteria\" with train.comfort_target, inverse_ttc_target "
+                          "or time_gap_target (the checks measure them)")
+    if tc.comfort_target and not 0 < w.comfort <= tc.comfort_weight_max:
+        raise ConfigError("train.comfort_target needs reward.weights.comfort above 0 and at most train.comfort_weight_max")
+    if tc.inverse_ttc_target and not 0 < w.inverse_ttc <= tc.inverse_ttc_weight_max:
+        raise ConfigError("train.inverse_ttc_target needs reward.weights.inverse_ttc above 0 and at most "
+                          "train.inverse_ttc_weight_max")
+    if tc.time_gap_target and not 0 < w.time_gap <= tc.time_gap_weight_max:
+        raise ConfigError("train.time_gap_target needs reward.weights.time_gap above 0 and at most train.time_gap_weight_max")
     refine = cfg.refine
     if refine.inverse_ttc_threshold_first and refine.inverse_ttc_stages < 2:
         raise ConfigError("refine.inverse_ttc_threshold_first needs refine.inverse_ttc_stages of 2 or more")
