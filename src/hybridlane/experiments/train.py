@@ -27,7 +27,9 @@ With ``train.exam_episodes``, the ``train.exam_candidates`` best checks' policie
 ``candidates/``) are re-scored after the last episode on that many perturbed starts of their
 own, and the best of them becomes ``policy.msgpack`` (``exam.json`` has every score);
 ``train.exam_tolerance`` lets the smaller criterion-6 margin decide between candidates that pass
-nearly as many (``exam_winner``). The checks and the exam are in ``experiments/checks.py``; the refine
+nearly as many (``exam_winner``). With ``train.comfort_target`` (and ``inverse_ttc_target``,
+``time_gap_target``) each check also adapts those terms' weights as Lagrange multipliers (``dual_update``),
+and every minibatch is priced at the current ones (``dual_rewards``). The checks and the exam are in ``experiments/checks.py``; the refine
 stages and the curriculum, the runs chained around this one, in ``experiments/refine.py``.
 """
 
@@ -236,7 +238,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     if tc.init_policy and not resume:
         state, start_digest = _initial_networks(state, cfg, tc.init_policy)
     anchor = _anchor(cfg, state)
-    duals = dual_terms(cfg)  # train.comfort_target, inverse_ttc_target: weights the checks adapt
+    duals = dual_terms(cfg)  # train.comfort_target, inverse_ttc_target, time_gap_target: weights the checks adapt
     buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg), cost_dim=len(duals))
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0,
                 **{f"{term}_weight": floor for term, _, floor, _ in duals}}
