@@ -956,7 +956,7 @@ def test_constraint_targets_adapt_the_weights_through_the_checks(tiny, tmp_path)
     rows = scalars(train(cfg, 1, "mpdqn", 5, tmp_path / "dual", episodes=12, progress=False))
     checks = [r for r in rows if r["check_comfort"] != ""]
     assert len(checks) == 3
-    weight, baseline = 0.3, None  # reward.weights.comfort of default: the multiplier's start and floor
+    weight = 0.3  # reward.weights.comfort of default: the multiplier's start and floor
     from hybridlane.experiments.checks import check_baseline, check_seed
 
     baseline = check_baseline(1, cfg, [0, check_seed(5, 1)], [False, True])

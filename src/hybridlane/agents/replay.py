@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 
-FIELDS = ("obs", "k", "params", "reward", "next_obs", "terminated")
-
 
 class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int = 24, num_decisions: int = 3, param_dim: int = 2,
@@ -23,7 +21,6 @@ class ReplayBuffer:
         if capacity < 1:
             raise ValueError(f"replay capacity must be at least 1, got {capacity}")
         self.capacity = capacity
-        self.fields = FIELDS + (("costs",) if cost_dim else ())
         self.data = {
             "obs": np.zeros((capacity, obs_dim), np.float32),
             "k": np.zeros(capacity, np.int32),
@@ -42,8 +39,8 @@ class ReplayBuffer:
 
     def add(self, **rows: np.ndarray) -> None:
         """Append a batch of rows (every field, same leading length n); the oldest are overwritten."""
-        if set(rows) != set(self.fields):
-            raise ValueError(f"replay rows need exactly the fields {self.fields}, got {tuple(rows)}")
+        if set(rows) != set(self.data):
+            raise ValueError(f"replay rows need exactly the fields {tuple(self.data)}, got {tuple(rows)}")
         n = len(rows["k"])
         if n == 0:
             return
@@ -72,7 +69,7 @@ class ReplayBuffer:
         if int(state["capacity"]) != self.capacity:
             raise ValueError(f"replay capacity {int(state['capacity'])} in the checkpoint, {self.capacity} configured")
         size = int(state["size"])
-        for key in self.fields:
+        for key in self.data:
             if key not in state:
                 raise ValueError(f"replay field {key!r} is missing")
             value = np.asarray(state[key])

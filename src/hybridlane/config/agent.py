@@ -187,8 +187,8 @@ class TrainConfig:
         0.3, "m", "issue 4 criterion", lo=0.0, lo_open=True,
         doc="greedy success: the ego ends within this lateral distance of the ideal lane's centre",
     )
-    # Criterion 6 as constraints (Lagrangian relaxation, as RCPO: Tessler et al. 2019): the weights of the
-    # comfort term and of the inverse-TTC term become multipliers that the checks adapt (train.dual_update).
+    # Criteria 6 and 5 as constraints (Lagrangian relaxation, as RCPO: Tessler et al. 2019): the weights of the
+    # comfort, inverse-TTC and time-gap terms become multipliers that the checks adapt (train.dual_update).
     comfort_target: float = param(
         0.0, "", "ours (docs/research-log.md, session 18)", lo=0.0,
         doc="with criteria checks: the checks' mean C (Eq. 29) as a multiple of MOBIL+IDM's on the same starts "

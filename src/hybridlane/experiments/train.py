@@ -130,7 +130,7 @@ def dual_measure(term: str, checks: list[dict[str, Any]], baseline: dict[str, fl
         judged = [c["criteria"]["time_gap"] for c in checks if c["criteria"]["time_gap"] is not None]
         return (sum(not ok for ok in judged) / len(judged), 1.0) if judged else None
     name = "comfort" if term == "comfort" else "max_inverse_ttc"
-    return float(np.mean([c[name] for c in checks])), baseline[name]
+    return check_means(checks, baseline)[name], baseline[name]
 
 
 def dual_update(weight: float, measured: float, reference: float, target: float, rate: float, floor: float,
