@@ -37,6 +37,8 @@ VARIANTS = [  # (preset, overrides): the options that change the step's arithmet
     ("default", {"reward": {"inverse_ttc_delta_1_margin": 0.5, "inverse_ttc_delta_2_margin": 4.0,
                             "weights": {"inverse_ttc": 100.0}}}),
     ("default", {"reward": {"car_following_bound_scale": 3.0, "lane_keeping_cap": 1.2}}),
+    ("paper", {"reward": {"lane_keeping_linear": 0.4, "lane_keeping_cap": 1.2}, **SHORT}),
+    ("default", {"reward": {"lane_keeping_linear": 0.7}, **SHORT_ROAD}),
     ("default", {"reward": {"time_gap_tolerance": 0.1, "time_gap_cap": 0.7, "weights": {"time_gap": 30.0}}}),
     ("default", {"dynamics": {"shield_inverse_ttc": 0.1}}),  # the filter runs before either backend's step
     ("default", {"observation": {"ego_speed": True}}),

@@ -114,6 +114,20 @@ def test_r4_cap():
     assert rewards.lane_keeping(x0, centre, CFG) == pytest.approx([-1.0, 0.0, -(3.75**2), -0.25])
 
 
+def test_r4_linear_near_the_centre():
+    """reward.lane_keeping_linear = 0.5 m: -(|o|^2 + 2 * 0.5 |o|); the cap of 1 m applies to the sum (1 + 1 = 2)."""
+    linear = with_overrides(CFG, ["reward.lane_keeping_linear=0.5"])
+    x0, centre = np.array([2.875, 1.875, 1.775, 2.375, 1.875]), np.array([1.875, 1.875, 1.875, 1.875, 5.625])
+    # offsets 1, 0, -0.1, 0.5, -3.75 m
+    assert rewards.lane_keeping(x0, centre, linear) == pytest.approx(
+        [-2.0, 0.0, -(0.01 + 0.1), -(0.25 + 0.5), -(3.75**2 + 3.75)])
+    both = with_overrides(CFG, ["reward.lane_keeping_linear=0.5", "reward.lane_keeping_cap=1"])
+    assert rewards.lane_keeping(x0, centre, both) == pytest.approx([-2.0, 0.0, -0.11, -0.75, -2.0])
+    # the pull near the centre: Eq. 17's slope at 0.1 m is 0.2, this one's 1.2
+    near = rewards.lane_keeping(np.array([1.975, 1.985]), np.array([1.875, 1.875]), linear)
+    assert (near[0] - near[1]) / 0.01 == pytest.approx(1.21, abs=0.01)
+
+
 def test_r4_lane_keeping():
     got = rewards.lane_keeping(np.array([2.875, 1.875, 1.875]), np.array([1.875, 1.875, 5.625]))
     assert got == pytest.approx([-1.0, 0.0, -(3.75**2)])

@@ -103,6 +103,13 @@ class RewardConfig:
             "other lane costs cap^2 per step instead of 3.75^2 (Eq. 17 charges 14 m^2 a step until the crossing); "
             "0 = no cap",
     )
+    lane_keeping_linear: float = param(
+        0.0, "m", "ours (docs/research-log.md, \"R4 near the centre\"); 0 is Eq. 17", lo=0.0,
+        doc="R4 is -(|x_0 - p_c*|^2 + 2 l |x_0 - p_c*|) with l this: Eq. 17's pull, -dR4/d|offset| = 2 (|offset| + l), "
+            "stays 2 l at the centre, where the square is flat (a residual lateral speed in keep lane, whose a_x "
+            "Table 1 bounds by eps, drifts the ego 0.4-0.5 m off centre in the last seconds); the cap applies to the "
+            "sum; 0 = Eq. 17",
+    )
     car_following_bound_scale: float = param(
         1.0, "", "ours (docs/research-log.md, \"R3's floor\"); 1 is Eq. 14", lo=1.0,
         doc="R3's floor is this times R^b: Eq. 14 is flat once the speed error passes sqrt(-R^b) = 4.5 m/s, so "

@@ -101,18 +101,32 @@ def car_following_bound(rc) -> float:
 
 
 def lane_keeping(x0: np.ndarray, ideal_centre: np.ndarray, cfg: Config | None = None) -> np.ndarray:
-    """R4 (Eq. 17): -(x_0 - p_c*)^2, at most ``reward.lane_keeping_cap`` squared when there is one."""
-    return lane_keeping_rows(x0 - ideal_centre, lane_keeping_cap2(cfg.reward) if cfg is not None else np.inf)
+    """R4 (Eq. 17): -(x_0 - p_c*)^2, plus ``reward.lane_keeping_linear`` times twice the offset and at most the
+    sum at ``reward.lane_keeping_cap`` when there are those."""
+    if cfg is None:
+        return lane_keeping_rows(x0 - ideal_centre)
+    return lane_keeping_rows(x0 - ideal_centre, lane_keeping_cap2(cfg.reward), lane_keeping_slope(cfg.reward))
+
+
+def lane_keeping_slope(rc) -> float:
+    """R4's slope at the centre (m): twice ``reward.lane_keeping_linear``, 0 for Eq. 17."""
+    return 2.0 * rc.lane_keeping_linear
 
 
 def lane_keeping_cap2(rc) -> float:
-    """The square of R4's cap (m^2): inf when ``reward.lane_keeping_cap`` is 0 (Eq. 17)."""
-    return rc.lane_keeping_cap**2 if rc.lane_keeping_cap > 0 else np.inf
+    """R4's largest penalty (m^2), its value at ``reward.lane_keeping_cap``: inf when the cap is 0 (Eq. 17)."""
+    cap = rc.lane_keeping_cap
+    return cap * (cap + lane_keeping_slope(rc)) if cap > 0 else np.inf
 
 
-def lane_keeping_rows(offset: np.ndarray, cap2: float = np.inf, out: np.ndarray | None = None) -> np.ndarray:
-    """R4 from the offset x_0 - p_c*, the squared offset capped at ``cap2``."""
-    out = np.square(offset, out=out)
+def lane_keeping_rows(offset: np.ndarray, cap2: float = np.inf, slope: float = 0.0,
+                      out: np.ndarray | None = None) -> np.ndarray:
+    """R4 from the offset x_0 - p_c*: -|offset| (|offset| + slope), at most ``cap2``; slope 0 is Eq. 17's square."""
+    if slope == 0.0:
+        out = np.square(offset, out=out)
+    else:
+        out = np.abs(offset, out=out)
+        np.multiply(out, out + slope, out=out)
     np.minimum(out, cap2, out=out)
     return np.negative(out, out=out)
 
