@@ -670,6 +670,12 @@ def test_refine_stages_of_a_config():
     (_, f1, _), (_, f2, _) = refine_stages(shielded)
     assert (f1.dynamics.shield_inverse_ttc, f2.dynamics.shield_inverse_ttc) == (0.0, 0.09)
     assert shielded.dynamics.shield_inverse_ttc == 0.0  # the training before the stages has no filter
+    sloped = with_overrides(cfg, ["refine.lane_keeping_linear=0.5"])
+    (_, s1, _), (_, s2, _) = refine_stages(sloped)
+    assert (s1.reward.lane_keeping_linear, s2.reward.lane_keeping_linear, sloped.reward.lane_keeping_linear) == (
+        0.0, 0.5, 0.0)  # the inverse-TTC stage's alone; 0 keeps the run's own
+    own_slope = with_overrides(cfg, ["reward.lane_keeping_linear=0.2"])
+    assert [c.reward.lane_keeping_linear for _, c, _ in refine_stages(own_slope)] == [0.2, 0.2]
     held = with_overrides(cfg, ["refine.car_following_scale=4", "reward.weights.car_following=0.5"])
     (_, h1, _), (_, h2, _) = refine_stages(held)
     assert (h1.reward.weights.car_following, h2.reward.weights.car_following) == (0.5, 2.0)

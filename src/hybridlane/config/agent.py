@@ -284,6 +284,11 @@ class RefineConfig:
         doc="reward.weights.lane_keeping (R4) times this in the inverse-TTC stage: R4 charges every second "
             "before the crossing, so at the paper's weight waiting until a car is delta_2 away does not pay",
     )
+    lane_keeping_linear: float = param(
+        0.0, "m", "ours (docs/research-log.md, \"R4 near the centre\", session 19)", lo=0.0,
+        doc="reward.lane_keeping_linear in the inverse-TTC stages, whose heavy comfort weight makes the keep-lane "
+            "decision's drift cheap; 0 = the run's own (0 in both presets)",
+    )
     perturb_scale: float = param(
         1.0, "", "ours (docs/research-log.md, session 10)", lo=0.0,
         doc="train.perturb_scale in the inverse-TTC stages: their candidates pass about 99% of the exam's "
