@@ -33,7 +33,9 @@ from hybridlane.config import Config
 from hybridlane.sim.actions import PROJECTION_TOLERANCE, parameter_bounds
 from hybridlane.sim.kinematics import speed_bounds
 from hybridlane.sim.observation import OBSERVATION_SIZE, normalisation_scale, sentinel_table
-from hybridlane.sim.rewards import TERM_NAMES, car_following_bound, inverse_ttc_thresholds, lane_keeping_cap2, lane_keeping_slope, weight_vector
+from hybridlane.sim.rewards import (
+    TERM_NAMES, car_following_bound, inverse_ttc_thresholds, lane_keeping_cap2, lane_keeping_slope, weight_vector,
+)
 
 NUM_TERMS = len(TERM_NAMES)
 NUM_ROLES = 4
