@@ -118,6 +118,20 @@ def test_r4_cap_in_the_env(backend):
     assert reward == pytest.approx(terms @ weight_vector(env.cfg))
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_r4_slope_in_the_env(backend):
+    """The same step with R4's slope l = 0.5 m: -(3.7485^2 + 2 * 0.5 * 3.7485); capped at 1.5 m, -(2.25 + 1.5)."""
+    offset = 5.625 - 1.8765
+    for extra, expected in (({}, -(offset**2 + offset)), ({"lane_keeping_cap": 1.5}, -3.75)):
+        env = LaneChangeEnv(scenario=1, preset="paper", config={"reward": {"lane_keeping_linear": 0.5, **extra}},
+                            backend=backend)
+        env.reset(seed=0)
+        _, reward, _, _, info = env.step((2, np.array([0.3, 1.0])))
+        assert info["reward_terms"]["lane_keeping"] == pytest.approx(expected)
+        terms = np.array([info["reward_terms"][n] for n in TERM_NAMES])
+        assert reward == pytest.approx(terms @ weight_vector(env.cfg))
+
+
 def test_decision_steps_sum_rewards_over_physics_steps():
     fine = LaneChangeEnv(scenario=2, preset="paper")
     coarse = LaneChangeEnv(scenario=2, config={"dynamics": {"decision_steps": 5}}, preset="paper")
