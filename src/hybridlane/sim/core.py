@@ -144,7 +144,7 @@ class Simulation:
         self._ttc_thresholds = None if ttc_thresholds == (rc.delta_1, rc.delta_2) else ttc_thresholds
         self._delta_3, self._floor, self._r3_bound = rc.delta_3, 2.0**rc.bound, rewards.car_following_bound(rc)
         self._tau, self._standstill = rc.tau, rc.standstill_distance
-        self._r4_cap2, self._r4_slope = rewards.lane_keeping_cap2(rc), rewards.lane_keeping_slope(rc)
+        self._r4_ceiling, self._r4_slope = rewards.lane_keeping_ceiling(rc), rewards.lane_keeping_slope(rc)
         self._sign_form, self._r5_magnitude = rc.lane_changing_form == "sign", abs(rc.bound)
         self._vx_max = dyn.lateral_speed_max
         self._terminal_penalty = rc.terminal_penalty
@@ -270,7 +270,7 @@ class Simulation:
         rewards.safety_boundary_rows(p.rows[20:22], self._delta_3, self._floor, out=out[1])
         rewards.car_following_rows(dist[1, 0], p.found[0], data[3, 0], self._tau, self._standstill,
                                    self._free_flow, self._r3_bound, out=out[2])
-        rewards.lane_keeping_rows(p.offset, self._r4_cap2, self._r4_slope, out=out[3])
+        rewards.lane_keeping_rows(p.offset, self._r4_ceiling, self._r4_slope, out=out[3])
         rewards.lane_changing_rows(data[2, 0], p.lanes[0], p.target, self._sign_form, self._r5_magnitude,
                                    self._vx_max, out=out[4])
         rewards.comfort_rows(data[4:6, 0], out=out[5])

@@ -34,7 +34,7 @@ from hybridlane.sim.actions import PROJECTION_TOLERANCE, parameter_bounds
 from hybridlane.sim.kinematics import speed_bounds
 from hybridlane.sim.observation import OBSERVATION_SIZE, normalisation_scale, sentinel_table
 from hybridlane.sim.rewards import (
-    TERM_NAMES, car_following_bound, inverse_ttc_thresholds, lane_keeping_cap2, lane_keeping_slope, weight_vector,
+    TERM_NAMES, car_following_bound, inverse_ttc_thresholds, lane_keeping_ceiling, lane_keeping_slope, weight_vector,
 )
 
 NUM_TERMS = len(TERM_NAMES)
@@ -46,7 +46,7 @@ NUM_LANE_SLOTS = 3  # lanes are indexed 1, 2 (slot 0 unused), as in sentinel_tab
 (C_DT, C_HALF_DT2, C_LOW_X, C_LOW_Y, C_HIGH_X, C_HIGH_Y, C_LANE_WIDTH, C_ROAD_WIDTH, C_HALF_WIDTH,
  C_VEHICLE_WIDTH, C_VEHICLE_LENGTH, C_TTC_CAP, C_SECTION_LENGTH, C_FREE_FLOW, C_DELTA_1, C_DELTA_2, C_DELTA_3,
  C_FLOOR, C_BOUND, C_TAU, C_STANDSTILL, C_R5_MAGNITUDE, C_VX_MAX, C_TERMINAL_PENALTY, C_TIME_LIMIT, C_OUT_SCALE,
- C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD, C_TTC_DELTA_1, C_TTC_DELTA_2, C_R4_CAP2, C_TIME_GAP_TOLERANCE,
+ C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD, C_TTC_DELTA_1, C_TTC_DELTA_2, C_R4_CEILING, C_TIME_GAP_TOLERANCE,
  C_TIME_GAP_CAP, C_R4_SLOPE) = range(34)
 C_CENTRES = 34  # [3] Eq. 8's centre of lane n at C_CENTRES + n
 C_SENTINELS = C_CENTRES + NUM_LANE_SLOTS  # [5, 4, 3] sentinel_table
@@ -93,7 +93,7 @@ def constants(cfg: Config, profiled: np.ndarray, weighted_rows: np.ndarray) -> t
     cf[C_PROJECTION_TOLERANCE] = PROJECTION_TOLERANCE
     cf[C_TTC_THRESHOLD] = rc.inverse_ttc_threshold
     cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2] = inverse_ttc_thresholds(rc)
-    cf[C_R4_CAP2], cf[C_R4_SLOPE] = lane_keeping_cap2(rc), lane_keeping_slope(rc)
+    cf[C_R4_CEILING], cf[C_R4_SLOPE] = lane_keeping_ceiling(rc), lane_keeping_slope(rc)
     cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP] = rc.time_gap_tolerance, rc.time_gap_cap
     cf[C_CENTRES:C_SENTINELS] = (np.arange(NUM_LANE_SLOTS) - 0.5) * road.lane_width
     cf[C_SENTINELS:C_SCALE] = sentinel_table(cfg).ravel()
@@ -260,7 +260,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
     delta_1, delta_2, delta_3, floor = cf[C_DELTA_1], cf[C_DELTA_2], cf[C_DELTA_3], cf[C_FLOOR]
     half_width, road_width, section_length = cf[C_HALF_WIDTH], cf[C_ROAD_WIDTH], cf[C_SECTION_LENGTH]
     v_f, tau, standstill, bound = cf[C_FREE_FLOW], cf[C_TAU], cf[C_STANDSTILL], cf[C_BOUND]
-    r4_cap2, r4_slope = cf[C_R4_CAP2], cf[C_R4_SLOPE]
+    r4_ceiling, r4_slope = cf[C_R4_CEILING], cf[C_R4_SLOPE]
     vehicle_width, cap, vx_max, magnitude = cf[C_VEHICLE_WIDTH], cf[C_TTC_CAP], cf[C_VX_MAX], cf[C_R5_MAGNITUDE]
     ttc_threshold, ttc_delta_1, ttc_delta_2 = cf[C_TTC_THRESHOLD], cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2]
     time_gap_tolerance, time_gap_cap = cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP]
@@ -339,7 +339,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
             sub[0] = 0.0
             sub[1] = 0.0
             sub[2] = _max(bound, err)
-            sub[3] = -min(abs(offset) * (abs(offset) + r4_slope), r4_cap2)  # R4
+            sub[3] = -min(abs(offset) * (abs(offset) + r4_slope), r4_ceiling)  # R4
             towards = vx0 * (target - lanes[0, e])  # R5
             if sign_form:
                 towards = _sign(towards)

@@ -105,7 +105,7 @@ def lane_keeping(x0: np.ndarray, ideal_centre: np.ndarray, cfg: Config | None = 
     sum at ``reward.lane_keeping_cap`` when there are those."""
     if cfg is None:
         return lane_keeping_rows(x0 - ideal_centre)
-    return lane_keeping_rows(x0 - ideal_centre, lane_keeping_cap2(cfg.reward), lane_keeping_slope(cfg.reward))
+    return lane_keeping_rows(x0 - ideal_centre, lane_keeping_ceiling(cfg.reward), lane_keeping_slope(cfg.reward))
 
 
 def lane_keeping_slope(rc) -> float:
@@ -113,21 +113,21 @@ def lane_keeping_slope(rc) -> float:
     return 2.0 * rc.lane_keeping_linear
 
 
-def lane_keeping_cap2(rc) -> float:
+def lane_keeping_ceiling(rc) -> float:
     """R4's largest penalty (m^2), its value at ``reward.lane_keeping_cap``: inf when the cap is 0 (Eq. 17)."""
     cap = rc.lane_keeping_cap
     return cap * (cap + lane_keeping_slope(rc)) if cap > 0 else np.inf
 
 
-def lane_keeping_rows(offset: np.ndarray, cap2: float = np.inf, slope: float = 0.0,
+def lane_keeping_rows(offset: np.ndarray, ceiling: float = np.inf, slope: float = 0.0,
                       out: np.ndarray | None = None) -> np.ndarray:
-    """R4 from the offset x_0 - p_c*: -|offset| (|offset| + slope), at most ``cap2``; slope 0 is Eq. 17's square."""
+    """R4 from the offset x_0 - p_c*: -|offset| (|offset| + slope), at most ``ceiling``; slope 0 is Eq. 17's square."""
     if slope == 0.0:
         out = np.square(offset, out=out)
     else:
         out = np.abs(offset, out=out)
         np.multiply(out, out + slope, out=out)
-    np.minimum(out, cap2, out=out)
+    np.minimum(out, ceiling, out=out)
     return np.negative(out, out=out)
 
 
