@@ -724,6 +724,18 @@ def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path
     assert len({(c.reward.weights, c.reward.inverse_ttc_delta_2_margin) for _, c, _ in stages[1:]}) == 1
     # without a first threshold every stage has refine.inverse_ttc_threshold
     assert hinge_thresholds(with_overrides(cfg, ["refine.inverse_ttc_threshold_first=0"]).refine) == [0.08] * 3
+    # refine.inverse_ttc_last_repeats: more stages at the last threshold, numbered on; the last exam's tolerance
+    # (refine.last_exam_tolerance) moves to the last repeat
+    repeated = with_overrides(cfg, ["refine.inverse_ttc_last_repeats=2", "refine.exam_tolerance=4",
+                                    "refine.last_exam_tolerance=0"])
+    stages = refine_stages(repeated)
+    assert [name for name, _, _ in stages] == ["comfort"] + [f"inverse-ttc-{i}" for i in range(1, 6)]
+    assert [c.reward.inverse_ttc_threshold for _, c, _ in stages[1:]] == pytest.approx(
+        [0.2, 0.126491, 0.08, 0.08, 0.08], abs=1e-6)
+    assert [c.train.exam_tolerance for _, c, _ in stages] == [4, 4, 4, 4, 4, 0]
+    single = with_overrides(preset("default"), ["refine.inverse_ttc_episodes=5", "refine.inverse_ttc_last_repeats=1"])
+    assert [(name, c.reward.inverse_ttc_threshold) for name, c, _ in refine_stages(single)] == [
+        ("inverse-ttc-1", 0.08), ("inverse-ttc-2", 0.08)]
     with pytest.raises(ConfigError, match="inverse_ttc_stages"):
         with_overrides(preset("default"), ["refine.inverse_ttc_threshold_first=0.2"])
     small = with_overrides(tiny, ["refine.inverse_ttc_episodes=2", "refine.inverse_ttc_stages=2",

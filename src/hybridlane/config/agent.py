@@ -271,6 +271,11 @@ class RefineConfig:
         doc="the first inverse-TTC stage's threshold; the later ones step down geometrically to "
             "inverse_ttc_threshold; 0 = every stage at inverse_ttc_threshold",
     )
+    inverse_ttc_last_repeats: int = param(
+        0, "stages", "ours (docs/research-log.md, \"A fourth hinge stage\", session 20)", lo=0,
+        doc="more inverse-TTC stages at inverse_ttc_threshold after the inverse_ttc_stages, each from the one "
+            "before's kept policy (numbered on: refine-inverse-ttc-4, ...); 0 = none",
+    )
     inverse_ttc_delta_1_margin: float = param(
         0.0, "m", "ours (docs/research-log.md, \"The edges of Eq. 30\")", lo=0.0,
         doc="reward.inverse_ttc_delta_1_margin in the inverse-TTC stage",

@@ -31,7 +31,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     the safety filter),
     ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
     ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
-    inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``."""
+    inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``
+    (``refine.inverse_ttc_last_repeats`` adds stages at the last threshold)."""
     import dataclasses
 
     from hybridlane.config import RefineConfig
@@ -75,11 +76,11 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 def hinge_thresholds(refine) -> list[float]:
     """The hinge threshold of each inverse-TTC stage (1/s): ``refine.inverse_ttc_threshold_first`` stepping
     down geometrically to ``refine.inverse_ttc_threshold`` over ``refine.inverse_ttc_stages`` stages
-    (0.2, 0.126, 0.08 for three; pretrained:s3's chain took 0.2, 0.12, 0.08), else that threshold in each."""
+    (0.2, 0.126, 0.08 for three; pretrained:s3's chain took 0.2, 0.12, 0.08), else that threshold in each;
+    then ``refine.inverse_ttc_last_repeats`` more at ``refine.inverse_ttc_threshold``."""
     n, last, first = refine.inverse_ttc_stages, refine.inverse_ttc_threshold, refine.inverse_ttc_threshold_first
-    if not first or n < 2:
-        return [last] * n
-    return [first * (last / first) ** (i / (n - 1)) for i in range(n)]
+    steps = [first * (last / first) ** (i / (n - 1)) for i in range(n)] if first and n >= 2 else [last] * n
+    return steps + [last] * refine.inverse_ttc_last_repeats
 
 
 def stage_dir(run_dir: str | Path, name: str) -> Path:
