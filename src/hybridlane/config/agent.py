@@ -263,7 +263,7 @@ class RefineConfig:
     )
     inverse_ttc_stages: int = param(
         1, "stages", "ours (docs/research-log.md, \"The threshold in steps\")", lo=1,
-        doc="how many inverse-TTC stages follow each other (refine-inverse-ttc-1, -2, ...; one: refine-inverse-ttc), "
+        doc="how many inverse-TTC stages follow each other (refine-inverse-ttc-1, -2, ...; one without inverse_ttc_last_repeats: refine-inverse-ttc), "
             "each inverse_ttc_episodes long, from inverse_ttc_threshold_first down to inverse_ttc_threshold",
     )
     inverse_ttc_threshold_first: float = param(
