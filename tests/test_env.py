@@ -182,6 +182,28 @@ def test_ego_speed_observation_appends_the_egos_own_speeds(normalize):
     assert env.observation_space.contains(obs)
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+@pytest.mark.parametrize("normalize", [False, True])
+def test_section_end_observation_appends_the_egos_distance_to_the_end(normalize, backend):
+    cfg = {"observation": {"section_end": True, "ego_speed": True, "normalize": normalize}}
+    env = LaneChangeEnv(scenario=1, config=cfg, preset="default", backend=backend)
+    plain = LaneChangeEnv(scenario=1, preset="default", backend=backend)
+    names = observation_names(env.cfg)
+    assert names[-3:] == ("v_x0", "v_y0", "dp_e") and env.observation_space.shape == (27,)
+    obs, _ = env.reset(seed=0)
+    plain.reset(seed=0)
+    length = env.cfg.road.section_length
+    scale = length if normalize else 1.0
+    assert obs[-1] == pytest.approx((length - 0.0) / scale)  # Table 3: the ego starts at y = 0
+    # 5 physics steps of 0.1 s at a_y = 0.5 m/s^2 from 5 m/s: y_0 = 5 * 0.5 + 0.5 * 0.5 * 0.5^2 = 2.5625 m
+    obs, *_ = env.step((2, np.array([0.2, 0.5])))
+    obs_plain, *_ = plain.step((2, np.array([0.2, 0.5])))
+    assert obs[-1] == pytest.approx((length - 2.5625) / scale, abs=1e-4)
+    if not normalize:
+        assert obs[:24] == pytest.approx(obs_plain)  # the paper's 24 values are unchanged
+    assert env.observation_space.contains(obs)
+
+
 def test_same_seed_same_episode():
     def run(seed):
         env = LaneChangeEnv(scenario=4)

@@ -434,23 +434,26 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
     with pytest.raises(UsageError, match="agent.algo"):
         train(with_overrides(tiny, [f"train.init_policy={first}"]), 1, "pdqn", 6, tmp_path / "algo", episodes=4,
               progress=False)
-    with pytest.raises(UsageError, match="observation.ego_speed"):
-        train(with_overrides(tiny, [f"train.init_policy={first}", "observation.ego_speed=true"]), 1, "mpdqn", 6,
-              tmp_path / "speeds", episodes=4, progress=False)
+    for option in ("ego_speed", "section_end"):
+        with pytest.raises(UsageError, match=f"observation.{option}"):
+            train(with_overrides(tiny, [f"train.init_policy={first}", f"observation.{option}=true"]), 1, "mpdqn", 6,
+                  tmp_path / option, episodes=4, progress=False)
 
 
-def test_a_policy_that_observes_the_egos_speeds(tiny, tmp_path):
-    """observation.ego_speed: the networks take 26 inputs, the replay stores 26, and the policy acts on the
-    environment of its own configuration, and refuses a 24-value observation with a one-line error."""
-    cfg = with_overrides(tiny, ["observation.ego_speed=true"])
-    policy = load_policy(train(cfg, 1, "mpdqn", 5, tmp_path / "speeds", episodes=6, progress=False))
-    assert policy.config.observation.ego_speed
+@pytest.mark.parametrize("option, extras", [("ego_speed", 2), ("section_end", 1)])
+def test_a_policy_that_observes_more_than_the_24_values(tiny, tmp_path, option, extras):
+    """observation.ego_speed (2 values), observation.section_end (1): the networks take 24 + that many inputs,
+    the replay stores them, and the policy acts on the environment of its own configuration, and refuses a
+    24-value observation with a one-line error."""
+    cfg = with_overrides(tiny, [f"observation.{option}=true"])
+    policy = load_policy(train(cfg, 1, "mpdqn", 5, tmp_path / option, episodes=6, progress=False))
+    assert getattr(policy.config.observation, option)
     first_dense = policy.actor_params["params"]["Dense_0"]["kernel"]
-    assert first_dense.shape[0] == 4 * tiny.agent.conv_features + 6  # the encoded S1, S2's 4 values, 2 speeds
+    assert first_dense.shape[0] == 4 * tiny.agent.conv_features + 4 + extras  # the encoded S1, S2's 4, the extras
     out = greedy_episode(policy, 1, policy.config)
     assert out["length"] > 0
-    with pytest.raises(ValueError, match="observes 26 values"):
-        greedy_episode(policy, 1, with_overrides(policy.config, ["observation.ego_speed=false"]))
+    with pytest.raises(ValueError, match=f"observes {24 + extras} values"):
+        greedy_episode(policy, 1, with_overrides(policy.config, [f"observation.{option}=false"]))
 
 
 def test_anchor_holds_a_fine_tune_near_its_start_and_needs_one(tiny, tmp_path):

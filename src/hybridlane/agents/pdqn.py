@@ -32,7 +32,7 @@ from hybridlane.config import AgentConfig
 NUM_DECISIONS = 3  # k in {0, 1, 2} (Table 1)
 PARAM_DIM = 2  # (a_x lateral, a_y longitudinal)
 NUM_ROLES, ROLE_FEATURES, ROAD_FEATURES = 4, 5, 4  # S1 = 4 x 5, S2 = 4 (Eq. 1-2, 6)
-OBS_DIM = NUM_ROLES * ROLE_FEATURES + ROAD_FEATURES  # 24; 26 with observation.ego_speed (the agent's obs_dim)
+OBS_DIM = NUM_ROLES * ROLE_FEATURES + ROAD_FEATURES  # 24; more with observation.ego_speed / section_end (obs_dim)
 
 
 # ---------------------------------------------------------------------------
@@ -43,7 +43,7 @@ class Encoder(nn.Module):
 
     A 1-D convolution of kernel size 1 over the four neighbours: one encoder, shared by
     V1..V4, maps each neighbour's five features (S1) to ``features`` channels; the result is
-    joined with the road state S2 (and the ego's speeds, where observed). Fig. 3 is missing from
+    joined with the road state S2 (and the extras, where observed). Fig. 3 is missing from
     the source, so this is our reading.
     """
 
@@ -54,7 +54,7 @@ class Encoder(nn.Module):
         batch = s.shape[:-1]
         s1 = s[..., : NUM_ROLES * ROLE_FEATURES].reshape(batch + (NUM_ROLES, ROLE_FEATURES))
         h = nn.relu(nn.Conv(self.features, kernel_size=(1,), name="conv")(s1))  # [..., 4, F]
-        rest = s[..., NUM_ROLES * ROLE_FEATURES:]  # S2, then the ego's speeds where observed
+        rest = s[..., NUM_ROLES * ROLE_FEATURES:]  # S2, then the extras (speeds, dp_e) where observed
         return jnp.concatenate([h.reshape(batch + (NUM_ROLES * self.features,)), rest], -1)
 
 
@@ -135,7 +135,8 @@ class PDQN:
     """P-DQN, or MP-DQN when ``cfg.algo == "mpdqn"``, for parameter ranges ``low``/``high`` [3, 2].
 
     ``obs_scale`` [obs_dim] divides the observation inside every network (None = raw inputs); ``obs_dim``
-    is 24, or 26 with the ego's speeds (``observation.ego_speed``).
+    is 24, plus the ego's speeds (``observation.ego_speed``) and its distance to the section's end
+    (``observation.section_end``) where observed.
     The methods are pure JAX functions of a ``TrainState``; ``act`` and ``update_many``
     are compiled once per input shape.
     """

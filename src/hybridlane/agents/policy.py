@@ -83,14 +83,16 @@ class Policy:
         """Nothing to reset (batched evaluation, ``experiments.record.record_batch``)."""
 
     def act_batch(self, obs: np.ndarray, vehicles: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Greedy actions for observations [E, 24] (26 with the ego's speeds): k [E] and (a_x, a_y) of that k [E, 2].
+        """Greedy actions for observations [E, obs_dim] (24 and the extras it observes): k [E] and (a_x, a_y) of that k [E, 2].
 
         ``vehicles`` (the batched ``info``) is accepted for the controller interface and unused.
         """
         obs = np.asarray(obs, np.float32)
-        if obs.shape[-1] != self.agent.obs_dim:  # an environment of another observation.ego_speed
+        if obs.shape[-1] != self.agent.obs_dim:  # an environment of another observation.ego_speed / section_end
+            seen = self.config.observation
             raise ValueError(f"this policy observes {self.agent.obs_dim} values (observation.ego_speed = "
-                             f"{self.config.observation.ego_speed}), the environment gave {obs.shape[-1]}")
+                             f"{seen.ego_speed}, observation.section_end = {seen.section_end}), "
+                             f"the environment gave {obs.shape[-1]}")
         k, x = self.agent.greedy(self.actor_params, self.critic_params, obs)
         k, x = np.asarray(k), np.asarray(x, np.float64)
         return k, x[np.arange(len(k)), k]

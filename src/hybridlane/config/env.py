@@ -182,6 +182,11 @@ class ObservationConfig:
         doc="append the ego's own speeds (v_x0, v_y0) to the 24 values: R3, the efficiency term and the time "
             "gap depend on v_y0, which the paper's state gives only relative to neighbours",
     )
+    section_end: bool = param(
+        False, "", "ours (Eq. 1-8 have no such value)",
+        doc="append dp_e = road.section_length - y_0, the ego's distance to the end of the section (m), after "
+            "the speeds: the episode ends there (Sec. 3), which the paper's state does not show",
+    )
 
 
 @dataclass(frozen=True)

@@ -7,18 +7,20 @@ from gymnasium import spaces
 
 from hybridlane.config import Config
 from hybridlane.sim.actions import NUM_DECISIONS
-from hybridlane.sim.observation import ego_speed_bounds, observation_scale
+from hybridlane.sim.observation import extra_bounds, observation_scale
 
 
 def observation_bounds(cfg: Config) -> np.ndarray:
-    """A finite bound on |element| for each of the 24 values, then the ego's speeds if observed (raw units,
-    before normalisation)."""
+    """A finite bound on |element| for each of the 24 values, then the extras if observed (raw units, before
+    normalisation): the ego's speeds, and dp_e, which starts at most a perturbation past the section's length."""
     road = 2.0 * cfg.road.lane_width
     gap = cfg.road.section_length + cfg.observation.missing_gap + cfg.traffic.perturb_position
     dyn = cfg.dynamics
     per_role = [2.0 * road, gap, 2.0 * dyn.lateral_speed_max, dyn.longitudinal_speed_max, 1.0]
-    ego = list(ego_speed_bounds(cfg)) if cfg.observation.ego_speed else []
-    return np.array(per_role * 4 + [2.0 * road, 2.0 * road, 2.0 * road, 1.0] + ego)
+    extras = list(extra_bounds(cfg))
+    if cfg.observation.section_end:
+        extras[-1] += cfg.traffic.perturb_position
+    return np.array(per_role * 4 + [2.0 * road, 2.0 * road, 2.0 * road, 1.0] + extras)
 
 
 def observation_space(cfg: Config) -> spaces.Box:

@@ -562,8 +562,9 @@ def refuse_a_held_run(run_dir: Path) -> None:
 
 
 def _policy_networks(state, cfg: Config, spec: str):
-    """A trained policy's actor and critic in the shapes of ``state``'s networks, and its digest; a policy
-    of another algorithm, observation (scaling, ego speeds) or decision step than ``cfg``'s is a UsageError."""
+    """A trained policy's actor and critic in the shapes of ``state``'s networks, and its digest; a policy of
+    another algorithm, observation (scaling, ego speeds, section end) or decision step than ``cfg``'s is a
+    UsageError."""
     import jax
 
     from hybridlane.agents.checkpoint import restore_tree
@@ -574,6 +575,7 @@ def _policy_networks(state, cfg: Config, spec: str):
     for name, a, b in (("agent.algo", policy.algo, ours.agent.algo),
                        ("observation.normalize", theirs.observation.normalize, ours.observation.normalize),
                        ("observation.ego_speed", theirs.observation.ego_speed, ours.observation.ego_speed),
+                       ("observation.section_end", theirs.observation.section_end, ours.observation.section_end),
                        ("dynamics.decision_steps", theirs.dynamics.decision_steps, ours.dynamics.decision_steps)):
         if a != b:
             raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")

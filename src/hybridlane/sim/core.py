@@ -31,8 +31,8 @@ from hybridlane.sim.events import boundary_exit_rows, collision_rows, end_of_sec
 from hybridlane.sim.kinematics import integrate_rows, speed_bounds
 from hybridlane.sim.neighbours import ideal_lane_rows, role_keys, role_rows
 from hybridlane.sim.observation import (OBSERVATION_SIZE, assemble_rows, neighbour_rows, normalisation_scale,
-                                        ego_speed_bounds, observation_size, road_rows, sentinel_table,
-                                        with_ego_speed)
+                                        extra_bounds, extra_values, observation_size, road_rows,
+                                        sentinel_table, with_extras)
 from hybridlane.sim.scenarios import AccelerationProfile, Scenario, initial_state, perturbation_size
 from hybridlane.sim.shield import InverseTTCShield
 from hybridlane.sim.traffic import ScriptedTraffic
@@ -54,7 +54,7 @@ def _fused_module():
 class StepResult:
     """What one decision step produced for every environment (arrays with leading axis E)."""
 
-    obs: np.ndarray  # [E, 24] float32 ([E, 26] with observation.ego_speed)
+    obs: np.ndarray  # [E, 24] float32, more with observation.ego_speed / section_end
     reward: np.ndarray  # [E] weighted total (Eq. 19) plus terminal penalty, scaled if reward.scale_output
     terminated: np.ndarray  # [E] bool
     truncated: np.ndarray  # [E] bool
@@ -118,8 +118,11 @@ class Simulation:
         self._weighted_rows = nonzero if nonzero.size else np.array([0])
         self._weight_column = self._weights[self._weighted_rows, None]
         self._scale = normalisation_scale(cfg) if cfg.observation.normalize else None
-        self._ego_speed = cfg.observation.ego_speed  # two values after the 24 (observation.py)
-        self._speed_scale = ego_speed_bounds(cfg) if cfg.observation.normalize else None
+        # the values after the 24 (observation.py): the ego's speeds, its distance to the section's end
+        self._ego_speed = cfg.observation.ego_speed
+        self._end_length = cfg.road.section_length if cfg.observation.section_end else None
+        self._extras = self._ego_speed or self._end_length is not None
+        self._extra_scale = extra_bounds(cfg) if cfg.observation.normalize else None
         self._out_scale = cfg.reward.training_scale if cfg.reward.scale_output else 1.0
         # constants of the hot path, read once here rather than from the config every step
         road, dyn, rc = cfg.road, cfg.dynamics, cfg.reward
@@ -158,7 +161,7 @@ class Simulation:
         self._start = None  # see _unperturbed_start
         self.state = initial_state(scenario, cfg, num_envs)
         self.profile = AccelerationProfile.from_uniforms(cfg, np.full((num_envs, AccelerationProfile.size(cfg)), 0.5))
-        self.obs = np.zeros((num_envs, observation_size(cfg)), np.float32)  # [E, 24 or 26] after the last reset/step
+        self.obs = np.zeros((num_envs, observation_size(cfg)), np.float32)  # [E, observation_size] after the last reset/step
         self._lanes = np.ones((n, num_envs), np.int64)  # [N, E] after the last reset/step
         self.ideal_lanes = np.ones(num_envs, np.int64)  # [E] n_0* after the last reset/step
         self.roles = np.full((num_envs, 4), -1, np.int64)  # [E, 4] V1..V4 after the last reset/step
@@ -236,9 +239,11 @@ class Simulation:
         return self._observed(assemble_rows(p.rows, self._scale), data), p.lanes, p.target, p.roles.T
 
     def _observed(self, obs: np.ndarray, data: np.ndarray) -> np.ndarray:
-        """The observation of ``data`` [6, N, E] from its 24 values ``obs`` [E, 24]: the ego's speeds appended
-        if ``observation.ego_speed``."""
-        return with_ego_speed(obs, data[2:4, 0], self._speed_scale) if self._ego_speed else obs
+        """The observation of ``data`` [6, N, E] from its 24 values ``obs`` [E, 24]: the ego's speeds and its
+        distance to the section's end appended where observed (``observation.ego_speed``, ``section_end``)."""
+        if not self._extras:
+            return obs
+        return with_extras(obs, extra_values(data[:, 0], self._ego_speed, self._end_length), self._extra_scale)
 
     def _perceive(self, data: np.ndarray, keys: np.ndarray, previous: np.ndarray | None = None) -> _Percept:
         """Lanes (Eq. 5), roles V1..V4, ideal lane (Eq. 7) and the 24 rows of S1, S2 of ``data`` [6, N, E].

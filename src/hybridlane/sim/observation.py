@@ -19,6 +19,14 @@ the ego's own speeds. The paper's state has them only as differences to neighbou
 missing neighbour's sentinel drives at the ego's speed, so without them the state does not
 determine R3 (Eq. 14-16), the efficiency term or the time gap, which all depend on v_y0.
 
+With ``observation.section_end`` (ours, off in both presets) one value follows those::
+
+    [dp_e]                    (m)
+
+dp_e = L_s - y_0, the ego's distance to the end of the section (``road.section_length``). The
+episode ends when the first vehicle reaches that end (Sec. 3), and its neighbours' distances
+follow from dp_e and their dy, so the state then shows how much road is left to settle on.
+
 A missing neighbour is a sentinel (DECISIONS.md): ``observation.missing_gap`` ahead
 (leaders) or behind (followers) on the centreline of its role's lane, at the ego's
 longitudinal speed and with no lateral speed. Its |dy| is at least delta_2 and the
@@ -35,6 +43,7 @@ from hybridlane.sim.neighbours import ROLE_NAMES
 FEATURES = ("dx", "dy", "dvx", "dvy", "dn")
 ROAD_FEATURES = ("dp_r", "dp_l", "dp_c", "dn_0")
 EGO_SPEED_FEATURES = ("v_x0", "v_y0")  # observation.ego_speed
+SECTION_END_FEATURES = ("dp_e",)  # observation.section_end
 OBSERVATION_NAMES: tuple[str, ...] = tuple(f"{r}.{f}" for r in ROLE_NAMES for f in FEATURES) + ROAD_FEATURES
 OBSERVATION_SIZE = len(OBSERVATION_NAMES)  # 24: the paper's state
 _LEADER_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])  # dy = y_0 - y_i is negative for a leader
@@ -111,33 +120,50 @@ def normalisation_scale(cfg: Config) -> np.ndarray:
     return np.array(per_role * 4 + [road, road, road, 1.0])
 
 
+def extra_names(cfg: Config) -> tuple[str, ...]:
+    """The names of the values after the paper's 24: the ego's speeds, then dp_e, where enabled."""
+    return ((EGO_SPEED_FEATURES if cfg.observation.ego_speed else ())
+            + (SECTION_END_FEATURES if cfg.observation.section_end else ()))
+
+
 def observation_names(cfg: Config) -> tuple[str, ...]:
-    """The names of the observation's values: the 24 of the paper, then the ego's speeds if enabled."""
-    return OBSERVATION_NAMES + (EGO_SPEED_FEATURES if cfg.observation.ego_speed else ())
+    """The names of the observation's values: the 24 of the paper, then ``extra_names``."""
+    return OBSERVATION_NAMES + extra_names(cfg)
 
 
 def observation_size(cfg: Config) -> int:
-    """24, or 26 with ``observation.ego_speed``."""
+    """24, plus 2 with ``observation.ego_speed`` and 1 with ``observation.section_end``."""
     return len(observation_names(cfg))
 
 
-def ego_speed_bounds(cfg: Config) -> np.ndarray:
-    """(v_x0, v_y0)'s speed bounds (m/s): their Box bounds and, normalised, their divisors."""
-    return np.array([cfg.dynamics.lateral_speed_max, cfg.dynamics.longitudinal_speed_max])
+def extra_bounds(cfg: Config) -> np.ndarray:
+    """The scale of each value after the 24: the speed bounds (m/s) of (v_x0, v_y0), the section's length
+    (m) of dp_e. They are the divisors where normalised; environments/spaces.py bounds the Box with them."""
+    speeds = [cfg.dynamics.lateral_speed_max, cfg.dynamics.longitudinal_speed_max] if cfg.observation.ego_speed else []
+    end = [cfg.road.section_length] if cfg.observation.section_end else []
+    return np.array(speeds + end, dtype=float)
 
 
 def observation_scale(cfg: Config) -> np.ndarray:
-    """``normalisation_scale`` over every value of the observation, the ego's speeds included."""
-    speeds = ego_speed_bounds(cfg) if cfg.observation.ego_speed else []
-    return np.concatenate((normalisation_scale(cfg), speeds))
+    """``normalisation_scale`` over every value of the observation, the extras included."""
+    return np.concatenate((normalisation_scale(cfg), extra_bounds(cfg)))
 
 
-def with_ego_speed(obs: np.ndarray, speeds: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
-    """The 24 values ``obs`` [E, 24] float32 followed by the ego's speeds ``speeds`` [2, E] (v_x0, v_y0),
-    divided by ``scale`` [2] (``ego_speed_bounds``) where normalised."""
+def extra_values(ego: np.ndarray, ego_speed: bool, section_length: float | None) -> np.ndarray:
+    """The values after the 24 [X, E] from the ego's state ``ego`` [6, E] (x, y, v_x, v_y, ...): (v_x0, v_y0)
+    if ``ego_speed``, dp_e = L_s - y_0 if ``section_length`` is not None."""
+    rows = [ego[2], ego[3]] if ego_speed else []
+    if section_length is not None:
+        rows.append(section_length - ego[1])
+    return np.stack(rows)
+
+
+def with_extras(obs: np.ndarray, extras: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
+    """The 24 values ``obs`` [E, 24] float32 followed by ``extras`` [X, E] (``extra_values``), divided by
+    ``scale`` [X] (``extra_bounds``) where normalised."""
     if scale is not None:
-        speeds = speeds / scale[:, None]
-    return np.concatenate((obs, speeds.T.astype(np.float32)), axis=1)
+        extras = extras / scale[:, None]
+    return np.concatenate((obs, extras.T.astype(np.float32)), axis=1)
 
 
 def assemble(block: np.ndarray, road: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
