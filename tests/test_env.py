@@ -204,6 +204,30 @@ def test_section_end_observation_appends_the_egos_distance_to_the_end(normalize,
     assert env.observation_space.contains(obs)
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_section_end_penalty_charges_the_offset_once_at_the_end(backend):
+    """reward.section_end_penalty: on the step that reaches the section's end, and only there, the penalty is
+    the weight times dp_c (the final observation's |x_0 - p_c*|); everything else is as without it."""
+    charged = LaneChangeEnv(scenario=1, preset="default", config={"reward": {"section_end_penalty": -100.0}},
+                            backend=backend)
+    plain = LaneChangeEnv(scenario=1, preset="default", backend=backend)
+    charged.reset(seed=0)
+    plain.reset(seed=0)
+    action = (1, np.array([0.0, 0.0]))  # keep lane 1 behind V1: the section ends with the ego off lane 2
+    for step in range(400):
+        obs, r, term, trunc, info = charged.step(action)
+        obs_plain, r_plain, *_ , info_plain = plain.step(action)
+        assert obs == pytest.approx(obs_plain)
+        if term or trunc:
+            break
+        assert info["terminal_penalty"] == 0.0 and r == pytest.approx(r_plain)
+    assert info["end_of_section"] and trunc and not term  # default: the end is a truncation
+    dp_c = float(obs[22])  # S2's |x_0 - p_c*| at the end (Eq. 6)
+    assert dp_c > 1.0  # lane 1 kept while lane 2 is ideal
+    assert info["terminal_penalty"] == pytest.approx(-100.0 * dp_c)
+    assert info["reward_total"] == pytest.approx(info_plain["reward_total"] - 100.0 * dp_c)
+
+
 def test_same_seed_same_episode():
     def run(seed):
         env = LaneChangeEnv(scenario=4)

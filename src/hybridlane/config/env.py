@@ -156,6 +156,13 @@ class RewardConfig:
         0.0, "", "ours (DECISIONS.md trial)", hi=0.0,
         doc="added once, raw units, when an episode ends in a collision or a boundary exit",
     )
+    section_end_penalty: float = param(
+        0.0, "1/m", "ours (the paper has no such term)", hi=0.0,
+        doc="added once, raw units per metre of dp_c = |x_0 - p_c*| (Eq. 6), when the ego reaches the end of the "
+            "section without a collision or a boundary exit: the section's end as a place to be in the ideal "
+            "lane and centred (criterion 2), which truncation at the end otherwise leaves unasked; pair it with "
+            "observation.section_end, or the state does not show when it comes; 0 = none",
+    )
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,8 @@ the range that ``k`` allows (Table 1) are projected into it and ``info`` says so
 - ``reward_terms``: R1..R5 unweighted, summed over the decision's physics steps, under
   ``safety_vehicles``, ``safety_boundary``, ``car_following``, ``lane_keeping``, ``lane_changing``,
   and ``comfort`` (ours, -(a_x^2 + a_y^2) of the ego; weight ``reward.weights.comfort``: 0 in ``paper``, 0.3 in ``default``);
-- ``terminal_penalty`` and ``reward_total`` (weighted total of Eq. 19 plus penalty, raw units);
+- ``terminal_penalty`` (``reward.terminal_penalty`` on a failure, ``reward.section_end_penalty`` x dp_c at the
+  section's end) and ``reward_total`` (weighted total of Eq. 19 plus penalty, raw units);
 - ``collision``, ``boundary_exit``, ``end_of_section``, ``time_limit`` (bools);
 - ``action_projected`` (bool) and ``applied_action`` ((a_x, a_y) after projection and, with
   ``dynamics.shield_inverse_ttc`` > 0, the safety filter of sim/shield.py); with the filter on,

@@ -151,6 +151,7 @@ class Simulation:
         self._sign_form, self._r5_magnitude = rc.lane_changing_form == "sign", abs(rc.bound)
         self._vx_max = dyn.lateral_speed_max
         self._terminal_penalty = rc.terminal_penalty
+        self._section_end_penalty = rc.section_end_penalty
         self._time_limit = cfg.episode.max_time - 1e-9
         self._section_terminates = cfg.episode.end_of_section == "terminated"
         n = scenario.num_vehicles
@@ -304,7 +305,21 @@ class Simulation:
             result = self._step_numpy(k, params, record)
         if shielded is not None:
             result.projected, result.shielded = projected, shielded
+        if self._section_end_penalty:
+            self._charge_section_end(result)
         return result
+
+    def _charge_section_end(self, r: StepResult) -> None:
+        """``reward.section_end_penalty`` times dp_c (Eq. 6) where the section ended without a failure, added to
+        ``r``'s penalty, total and reward (either backend's)."""
+        reached = r.end_of_section & ~(r.collision | r.boundary_exit)
+        if not reached.any():
+            return
+        dp_c = np.abs(self.state.data[0, 0] - self._centres.take(r.ideal_lane))
+        cost = np.where(reached, self._section_end_penalty * dp_c, 0.0)
+        r.penalty = r.penalty + cost
+        r.total = r.total + cost
+        r.reward = r.reward + cost * self._out_scale
 
     def _step_numpy(self, k: np.ndarray, params: np.ndarray, record: bool) -> StepResult:
         e = self.num_envs
