@@ -43,6 +43,8 @@ VARIANTS = [  # (preset, overrides): the options that change the step's arithmet
     ("default", {"dynamics": {"shield_inverse_ttc": 0.1}}),  # the filter runs before either backend's step
     ("default", {"observation": {"ego_speed": True}}),
     ("paper", {"observation": {"ego_speed": True, "normalize": True}, **SHORT}),
+    ("default", {"observation": {"section_end": True, "normalize": True}, "reward": {"section_end_penalty": -50.0},
+                 **SHORT_ROAD}),  # the section's end observed and charged, after either backend's step
 ]
 
 
