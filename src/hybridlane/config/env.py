@@ -161,7 +161,8 @@ class RewardConfig:
         doc="added once, raw units per metre of dp_c = |x_0 - p_c*| (Eq. 6), when the ego reaches the end of the "
             "section without a collision or a boundary exit: the section's end as a place to be in the ideal "
             "lane and centred (criterion 2), which truncation at the end otherwise leaves unasked; pair it with "
-            "observation.section_end, or the state does not show when it comes; 0 = none",
+            "observation.section_end, or the state does not show when it comes; keep it times the widest dp_c "
+            "(about 1.5 L) above terminal_penalty, so that no collision or exit pays; 0 = none",
     )
 
 
