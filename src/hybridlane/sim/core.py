@@ -59,7 +59,7 @@ class StepResult:
     terminated: np.ndarray  # [E] bool
     truncated: np.ndarray  # [E] bool
     terms: np.ndarray  # [E, 9] R1..R5 and our comfort, efficiency, inverse TTC, time gap, unweighted, summed over the physics steps (a view of [9, E])
-    penalty: np.ndarray  # [E] terminal penalty (raw units)
+    penalty: np.ndarray  # [E] terminal penalty, or the section-end charge (raw units)
     total: np.ndarray  # [E] weighted total plus penalty, raw units
     ideal_lane: np.ndarray  # [E] n_0* at the end of the step
     roles: np.ndarray  # [E, 4] vehicle index of V1..V4, -1 where missing (a view of [4, E])
