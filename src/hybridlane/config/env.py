@@ -162,7 +162,8 @@ class RewardConfig:
             "section without a collision or a boundary exit: the section's end as a place to be in the ideal "
             "lane and centred (criterion 2), which truncation at the end otherwise leaves unasked; pair it with "
             "observation.section_end, or the state does not show when it comes; keep it times the widest dp_c "
-            "(about 1.5 L) above terminal_penalty, so that no collision or exit pays; 0 = none",
+            "(about 1.5 L) well inside terminal_penalty: the charge adds to what leaving the road saves (in "
+            "scenario 3 at -150 the stages collapse to road exits, docs/research-log.md session 21); 0 = none",
     )
 
 
