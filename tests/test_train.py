@@ -677,6 +677,12 @@ def test_refine_stages_of_a_config():
     (_, s1, _), (_, s2, _) = refine_stages(sloped)
     assert (s1.reward.lane_keeping_linear, s2.reward.lane_keeping_linear, sloped.reward.lane_keeping_linear) == (
         0.0, 0.5, 0.0)  # the inverse-TTC stage's alone; 0 keeps the run's own
+    charged = with_overrides(cfg, ["refine.section_end_penalty=-300"])
+    (_, c1, _), (_, c2, _) = refine_stages(charged)
+    assert (c1.reward.section_end_penalty, c2.reward.section_end_penalty, charged.reward.section_end_penalty) == (
+        0.0, -300.0, 0.0)  # the inverse-TTC stage's alone
+    own_charge = with_overrides(cfg, ["reward.section_end_penalty=-150"])
+    assert [c.reward.section_end_penalty for _, c, _ in refine_stages(own_charge)] == [-150.0, -150.0]
     own_slope = with_overrides(cfg, ["reward.lane_keeping_linear=0.2"])
     assert [c.reward.lane_keeping_linear for _, c, _ in refine_stages(own_slope)] == [0.2, 0.2]
     held = with_overrides(cfg, ["refine.car_following_scale=4", "reward.weights.car_following=0.5"])

@@ -294,6 +294,11 @@ class RefineConfig:
         doc="reward.lane_keeping_linear in the inverse-TTC stages, whose heavy comfort weight makes the keep-lane "
             "decision's drift cheap; 0 = the run's own (0 in both presets)",
     )
+    section_end_penalty: float = param(
+        0.0, "1/m", "ours (docs/research-log.md, \"The section's end\", session 21)", hi=0.0,
+        doc="reward.section_end_penalty in the inverse-TTC stages, where the late merge behind V2 ends off "
+            "centre; needs observation.section_end; 0 = the run's own (0 in both presets)",
+    )
     perturb_scale: float = param(
         1.0, "", "ours (docs/research-log.md, session 10)", lo=0.0,
         doc="train.perturb_scale in the inverse-TTC stages: their candidates pass about 99% of the exam's "

@@ -27,8 +27,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
     ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
-    in the inverse-TTC stage, margins, R3's and R4's scales, R4's slope, the training starts' perturbation scale and
-    the safety filter),
+    in the inverse-TTC stage, margins, R3's and R4's scales, R4's slope, the section-end charge, the training starts'
+    perturbation scale and the safety filter),
     ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
     ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
     inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``
@@ -56,6 +56,7 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         comfort.reward, inverse_ttc_delta_1_margin=r.inverse_ttc_delta_1_margin,
         inverse_ttc_delta_2_margin=r.inverse_ttc_delta_2_margin,
         lane_keeping_linear=r.lane_keeping_linear or comfort.reward.lane_keeping_linear,
+        section_end_penalty=r.section_end_penalty or comfort.reward.section_end_penalty,
         weights=dataclasses.replace(weights, inverse_ttc=r.inverse_ttc_weight,
                                     lane_keeping=weights.lane_keeping * r.lane_keeping_scale,
                                     car_following=weights.car_following * r.car_following_scale)))
