@@ -305,6 +305,24 @@ def test_comfort_weight_enters_the_total():
 
 
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_time_gap_window_charges_only_near_the_end(backend):
+    """reward.time_gap_window: the step of the test below, where the end comes first for the two vehicles at
+    y 70.6 m and 6 m/s, (500 - 70.6) / 6 = 71.567 s ahead (the ego: 499.495 / 5.1 = 97.9 s). A window just
+    beyond that charges the term as without a window; one just short of it charges nothing."""
+    terms = {}
+    for window in (0.0, 71.6, 71.5):
+        env = LaneChangeEnv(scenario=2, preset="paper", backend=backend,
+                            config={"reward": {"time_gap_cap": 10.0, "time_gap_window": window,
+                                               "weights": {"time_gap": 2.0}}})
+        env.reset(seed=0)
+        _, reward, _, _, info = env.step((2, np.array([0.3, 1.0])))
+        terms[window] = info["reward_terms"]["time_gap"]
+        assert reward == pytest.approx(np.array([info["reward_terms"][n] for n in TERM_NAMES]) @ weight_vector(env.cfg))
+    assert terms[71.6] == terms[0.0] == pytest.approx(-(abs((70.095 - 10.0) / (2.0 * 5.1) - 1.0) - 0.25))
+    assert terms[71.5] == 0.0
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 def test_time_gap_term_measures_the_ideal_lanes_leader(backend):
     """Scenario 2, the step above: the ego (lane 1, y 0.505 m, 5.1 m/s) has lane 2 as its ideal lane, whose
     leader is 70.6 - 0.505 m ahead: T = (70.095 - 10) / 5.1 s, |T / 2 - 1| - 0.25 = 4.642 (cap raised to 10)."""

@@ -434,10 +434,38 @@ def test_init_policy_starts_from_a_trained_policy(tiny, tmp_path):
     with pytest.raises(UsageError, match="agent.algo"):
         train(with_overrides(tiny, [f"train.init_policy={first}"]), 1, "pdqn", 6, tmp_path / "algo", episodes=4,
               progress=False)
-    for option in ("ego_speed", "section_end"):
-        with pytest.raises(UsageError, match=f"observation.{option}"):
-            train(with_overrides(tiny, [f"train.init_policy={first}", f"observation.{option}=true"]), 1, "mpdqn", 6,
-                  tmp_path / option, episodes=4, progress=False)
+    for option in ("ego_speed", "section_end"):  # a policy that observes more than the run: refused
+        seeing = train(with_overrides(tiny, [f"observation.{option}=true", "agent.learning_starts=100000"]), 1,
+                       "mpdqn", 5, tmp_path / f"sees-{option}", episodes=2, progress=False)
+        with pytest.raises(UsageError, match=f"observes observation.{option}, this run does not"):
+            train(with_overrides(tiny, [f"train.init_policy={seeing}"]), 1, "mpdqn", 6, tmp_path / f"no-{option}",
+                  episodes=4, progress=False)
+
+
+def test_init_policy_widens_a_policy_that_observes_fewer_values(tiny, tmp_path):
+    """A start that observes fewer of the values after the 24 gets zero weights for the new ones (the first
+    dense layers' kernels, in the extras' order: speeds, then dp_e), so that it drives as it did."""
+    frozen = ["agent.learning_starts=100000"]
+    plain = train(with_overrides(tiny, frozen), 1, "mpdqn", 5, tmp_path / "plain", episodes=2, progress=False)
+    end = train(with_overrides(tiny, frozen + ["observation.section_end=true"]), 1, "mpdqn", 5, tmp_path / "end",
+                episodes=2, progress=False)
+    both = ["observation.ego_speed=true", "observation.section_end=true"]
+    cases = [(plain, ["observation.section_end=true"], [0], 0), (plain, both, [0, 1, 2], 0), (end, both, [0, 1], 1)]
+    width = 4 * tiny.agent.conv_features + 4  # the encoded S1 and S2, then the extras
+    for i, (start, options, new, old) in enumerate(cases):
+        run = train(with_overrides(tiny, frozen + options + [f"train.init_policy={start}"]), 1, "mpdqn", 6,
+                    tmp_path / f"widened-{i}", episodes=2, progress=False)
+        a, b = load_policy(start), load_policy(run)
+        for net_a, net_b, after in ((a.actor_params, b.actor_params, 0), (a.critic_params, b.critic_params, 6)):
+            ka, kb = net_a["params"]["Dense_0"]["kernel"], net_b["params"]["Dense_0"]["kernel"]
+            assert kb.shape[0] == ka.shape[0] + len(new)
+            assert not np.any(kb[[width + j for j in new]])  # the new inputs' rows are zero
+            kept = [width + j for j in range(len(new) + old) if j not in new]
+            np.testing.assert_array_equal(kb[:width], ka[:width])
+            np.testing.assert_array_equal(kb[kept], ka[width:width + old])
+            if after:
+                np.testing.assert_array_equal(kb[-after:], ka[-after:])
+        assert greedy_episode(b, 1, b.config)["return"] == greedy_episode(a, 1, a.config)["return"]
 
 
 @pytest.mark.parametrize("option, extras", [("ego_speed", 2), ("section_end", 1)])

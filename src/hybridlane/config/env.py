@@ -152,6 +152,14 @@ class RewardConfig:
         doc="the time-gap term's largest cost per step: an ego far behind, or stopped, costs this, not an "
             "unbounded error",
     )
+    time_gap_window: float = param(
+        0.0, "s", "ours: criterion 5 judges the last 15 s", lo=0.0,
+        doc="the time-gap term counts only while the episode's end is at most this far ahead, estimated at "
+            "constant speeds as the least (section_length - y_i) / v_y,i over the vehicles (the episode ends "
+            "when the first reaches the end): it then charges what criterion 5 judges, where it judges it, "
+            "instead of every step of the catch-up; the 24 values do not show the end, so observe it "
+            "(observation.section_end); 0 = every step",
+    )
     terminal_penalty: float = param(
         0.0, "", "ours (DECISIONS.md trial)", hi=0.0,
         doc="added once, raw units, when an episode ends in a collision or a boundary exit",

@@ -563,25 +563,52 @@ def refuse_a_held_run(run_dir: Path) -> None:
 
 def _policy_networks(state, cfg: Config, spec: str):
     """A trained policy's actor and critic in the shapes of ``state``'s networks, and its digest; a policy of
-    another algorithm, observation (scaling, ego speeds, section end) or decision step than ``cfg``'s is a
-    UsageError."""
+    another algorithm, observation scaling or decision step than ``cfg``'s is a UsageError, and so is one
+    that observes a value after the 24 (the ego's speeds, the section's end) that ``cfg`` does not. One
+    that observes fewer is widened (``widen_inputs``): its start behaves as it did."""
     import jax
 
     from hybridlane.agents.checkpoint import restore_tree
     from hybridlane.agents.policy import load_policy
+    from hybridlane.sim.observation import extra_names
 
     policy = load_policy(spec)
     theirs, ours = policy.config, cfg
     for name, a, b in (("agent.algo", policy.algo, ours.agent.algo),
                        ("observation.normalize", theirs.observation.normalize, ours.observation.normalize),
-                       ("observation.ego_speed", theirs.observation.ego_speed, ours.observation.ego_speed),
-                       ("observation.section_end", theirs.observation.section_end, ours.observation.section_end),
                        ("dynamics.decision_steps", theirs.dynamics.decision_steps, ours.dynamics.decision_steps)):
         if a != b:
             raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")
-    actor = restore_tree(state.actor, jax.device_get(policy.actor_params), "the policy's actor", Path(spec))
-    critic = restore_tree(state.critic, jax.device_get(policy.critic_params), "the policy's critic", Path(spec))
+    for name in ("ego_speed", "section_end"):
+        if getattr(theirs.observation, name) and not getattr(ours.observation, name):
+            raise UsageError(f"train.init_policy {spec}: it observes observation.{name}, this run does not")
+    mine = extra_names(ours)
+    new_rows = [i for i, n in enumerate(mine) if n not in extra_names(theirs)]
+    actor_params, critic_params = jax.device_get(policy.actor_params), jax.device_get(policy.critic_params)
+    if new_rows:
+        actor_params, critic_params = (widen_inputs(tree, new_rows, len(mine) - len(new_rows), params_after)
+                                       for tree, params_after in ((actor_params, 0), (critic_params, 6)))
+    actor = restore_tree(state.actor, actor_params, "the policy's actor", Path(spec))
+    critic = restore_tree(state.critic, critic_params, "the policy's critic", Path(spec))
     return actor, critic, policy.digest()
+
+
+def widen_inputs(tree: dict, new_rows: list[int], old_extras: int, params_after: int) -> dict:
+    """A network's parameters with zero weights for new observed values after the 24 (Net2Net's
+    function-preserving widening, Chen et al. 2016): the first dense layer's kernel reads [encoded S1, S2,
+    extras, then ``params_after`` action parameters (the critic's 6)], and each index of ``new_rows`` (among
+    the widened extras) gets a zero row, so the network computes what it did and learns the new inputs'
+    weights from there. ``old_extras``: how many extras the tree already reads."""
+    dense = tree["params"]["Dense_0"]
+    kernel = np.asarray(dense["kernel"])
+    first_extra = kernel.shape[0] - params_after - old_extras
+    rows = list(kernel[:first_extra])
+    old = iter(kernel[first_extra:first_extra + old_extras])
+    for i in range(old_extras + len(new_rows)):
+        rows.append(np.zeros_like(kernel[0]) if i in new_rows else next(old))
+    rows += list(kernel[kernel.shape[0] - params_after:])
+    params = dict(tree["params"], Dense_0=dict(dense, kernel=np.stack(rows)))
+    return dict(tree, params=params)
 
 
 def _initial_networks(state, cfg: Config, spec: str):

@@ -47,8 +47,8 @@ NUM_LANE_SLOTS = 3  # lanes are indexed 1, 2 (slot 0 unused), as in sentinel_tab
  C_VEHICLE_WIDTH, C_VEHICLE_LENGTH, C_TTC_CAP, C_SECTION_LENGTH, C_FREE_FLOW, C_DELTA_1, C_DELTA_2, C_DELTA_3,
  C_FLOOR, C_BOUND, C_TAU, C_STANDSTILL, C_R5_MAGNITUDE, C_VX_MAX, C_TERMINAL_PENALTY, C_TIME_LIMIT, C_OUT_SCALE,
  C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD, C_TTC_DELTA_1, C_TTC_DELTA_2, C_R4_CEILING, C_TIME_GAP_TOLERANCE,
- C_TIME_GAP_CAP, C_R4_SLOPE) = range(34)
-C_CENTRES = 34  # [3] Eq. 8's centre of lane n at C_CENTRES + n
+ C_TIME_GAP_CAP, C_R4_SLOPE, C_TIME_GAP_WINDOW) = range(35)
+C_CENTRES = 35  # [3] Eq. 8's centre of lane n at C_CENTRES + n
 C_SENTINELS = C_CENTRES + NUM_LANE_SLOTS  # [5, 4, 3] sentinel_table
 C_SCALE = C_SENTINELS + NUM_FEATURES * NUM_ROLES * NUM_LANE_SLOTS  # [24] normalisation divisors
 C_WEIGHTS = C_SCALE + OBSERVATION_SIZE  # [NUM_TERMS]
@@ -95,6 +95,7 @@ def constants(cfg: Config, profiled: np.ndarray, weighted_rows: np.ndarray) -> t
     cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2] = inverse_ttc_thresholds(rc)
     cf[C_R4_CEILING], cf[C_R4_SLOPE] = lane_keeping_ceiling(rc), lane_keeping_slope(rc)
     cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP] = rc.time_gap_tolerance, rc.time_gap_cap
+    cf[C_TIME_GAP_WINDOW] = rc.time_gap_window
     cf[C_CENTRES:C_SENTINELS] = (np.arange(NUM_LANE_SLOTS) - 0.5) * road.lane_width
     cf[C_SENTINELS:C_SCALE] = sentinel_table(cfg).ravel()
     cf[C_SCALE:C_WEIGHTS] = normalisation_scale(cfg)
@@ -263,7 +264,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
     r4_ceiling, r4_slope = cf[C_R4_CEILING], cf[C_R4_SLOPE]
     vehicle_width, cap, vx_max, magnitude = cf[C_VEHICLE_WIDTH], cf[C_TTC_CAP], cf[C_VX_MAX], cf[C_R5_MAGNITUDE]
     ttc_threshold, ttc_delta_1, ttc_delta_2 = cf[C_TTC_THRESHOLD], cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2]
-    time_gap_tolerance, time_gap_cap = cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP]
+    time_gap_tolerance, time_gap_cap, time_gap_window = cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP], cf[C_TIME_GAP_WINDOW]
     rows = np.empty(OBSERVATION_SIZE)
     found = np.empty(NUM_ROLES, np.bool_)
     best, who = np.empty(NUM_ROLES), np.empty(NUM_ROLES, np.int64)
@@ -352,7 +353,14 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
             sub[7] = -_max(_min(worst, cap) - ttc_threshold, 0.0)  # inverse TTC, less its threshold
             # time gap (time_gap_rows): the hinge on |T / tau - 1| to the ideal lane's leader, V1 in it, else V3
             lead = 0 if lanes[0, e] == target else 2
-            if found[lead]:
+            in_window = True
+            if time_gap_window > 0.0:  # time_left_rows: the least (L - y_j) / v_y,j over the forward-moving
+                left = np.inf
+                for j in range(n):
+                    if data[3, j, e] > 0.0:
+                        left = _min(left, (section_length - data[1, j, e]) / data[3, j, e])
+                in_window = left <= time_gap_window
+            if found[lead] and in_window:
                 lead_gap = abs(rows[NUM_FEATURES * lead + 1])
                 gap_err = _min(_max(abs((lead_gap - standstill) / (tau * vy0) - 1.0) - time_gap_tolerance, 0.0),
                                time_gap_cap) if vy0 > 0.0 else time_gap_cap

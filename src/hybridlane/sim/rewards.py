@@ -266,6 +266,14 @@ def time_gap_rows(gap, counts, vy0, tau: float, standstill: float, tolerance: fl
     return np.negative(err, out=out)
 
 
+def time_left_rows(y: np.ndarray, vy: np.ndarray, section_length: float) -> np.ndarray:
+    """When the episode's end comes (s) at constant speeds: the least (section_length - y) / v_y over the
+    vehicles ``y``, ``vy`` [N, E] that move forward [E]; inf where none does (``reward.time_gap_window``)."""
+    moving = vy > 0.0
+    left = np.divide(section_length - y, np.where(moving, vy, 1.0))
+    return np.where(moving, left, np.inf).min(axis=0)
+
+
 def weight_vector(cfg: Config) -> np.ndarray:
     w = cfg.reward.weights
     return np.array([w.safety_vehicles, w.safety_boundary, w.car_following, w.lane_keeping, w.lane_changing,
