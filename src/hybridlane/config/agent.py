@@ -175,7 +175,9 @@ class TrainConfig:
         "", "", "ours",
         doc="start the actor and critic (and their targets) from this trained policy (a run directory, a "
             "policy file or pretrained:sN) instead of at random: fine-tuning under a changed reward; the optimiser "
-            "and the replay buffer start empty; \"\" starts from scratch",
+            "and the replay buffer start empty; a run directory means that run's own kept policy "
+            "(RUN/policy.msgpack), not its last refine stage's as in evaluate: name the stage's directory "
+            "(RUN/refine-...) for that; \"\" starts from scratch",
     )
     check_success: str = param(
         "lanes", "", "ours", choices=("lanes", "criteria"),
