@@ -199,3 +199,13 @@ def test_time_gap_term_follows_its_tolerance_and_cap():
     cfg = with_overrides(CFG, ["reward.time_gap_tolerance=0", "reward.time_gap_cap=0.5"])
     got = rewards.time_gap(np.array([30.0, 34.0, 70.0]), np.array([True] * 3), np.array([10.0, 10.0, 10.0]), cfg)
     assert got == pytest.approx([0.0, -0.2, -0.5])  # T 2.4 s is 20% off tau; 6 s, capped at 0.5
+
+
+def test_time_left_is_the_first_vehicles_arrival_at_constant_speed():
+    """reward.time_gap_window's estimate of the episode's end: the least (L - y) / v_y over the vehicles that
+    move forward; a stopped or reversing vehicle never arrives, and with none moving the end is never."""
+    y = np.array([[0.0, 400.0, 100.0], [490.0, 10.0, 200.0]])  # [N = 2, E = 3], L = 500 m
+    vy = np.array([[10.0, 0.0, -1.0], [5.0, 20.0, 0.0]])
+    got = rewards.time_left_rows(y, vy, 500.0)
+    assert got[:2] == pytest.approx([10.0 / 5.0, 490.0 / 20.0])  # 2 s (not 50 s); the stopped one ignored
+    assert got[2] == np.inf
