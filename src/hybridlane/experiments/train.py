@@ -569,6 +569,7 @@ def _policy_networks(state, cfg: Config, spec: str):
     import jax
 
     from hybridlane.agents.checkpoint import restore_tree
+    from hybridlane.agents.pdqn import NUM_DECISIONS, PARAM_DIM
     from hybridlane.agents.policy import load_policy
     from hybridlane.sim.observation import extra_names
 
@@ -587,7 +588,8 @@ def _policy_networks(state, cfg: Config, spec: str):
     actor_params, critic_params = jax.device_get(policy.actor_params), jax.device_get(policy.critic_params)
     if new_rows:
         actor_params, critic_params = (widen_inputs(tree, new_rows, len(mine) - len(new_rows), params_after)
-                                       for tree, params_after in ((actor_params, 0), (critic_params, 6)))
+                                       for tree, params_after in ((actor_params, 0),
+                                                                  (critic_params, NUM_DECISIONS * PARAM_DIM)))
     actor = restore_tree(state.actor, actor_params, "the policy's actor", Path(spec))
     critic = restore_tree(state.critic, critic_params, "the policy's critic", Path(spec))
     return actor, critic, policy.digest()
@@ -596,7 +598,7 @@ def _policy_networks(state, cfg: Config, spec: str):
 def widen_inputs(tree: dict, new_rows: list[int], old_extras: int, params_after: int) -> dict:
     """A network's parameters with zero weights for new observed values after the 24 (Net2Net's
     function-preserving widening, Chen et al. 2016): the first dense layer's kernel reads [encoded S1, S2,
-    extras, then ``params_after`` action parameters (the critic's 6)], and each index of ``new_rows`` (among
+    extras, then ``params_after`` action parameters (the critic's 3 x 2)], and each index of ``new_rows`` (among
     the widened extras) gets a zero row, so the network computes what it did and learns the new inputs'
     weights from there. ``old_extras``: how many extras the tree already reads."""
     dense = tree["params"]["Dense_0"]
