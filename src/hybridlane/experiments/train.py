@@ -571,7 +571,7 @@ def _policy_networks(state, cfg: Config, spec: str):
     from hybridlane.agents.checkpoint import restore_tree
     from hybridlane.agents.pdqn import NUM_DECISIONS, PARAM_DIM
     from hybridlane.agents.policy import load_policy
-    from hybridlane.sim.observation import extra_names
+    from hybridlane.sim.observation import OPTIONAL_FEATURES, extra_names
 
     policy = load_policy(spec)
     theirs, ours = policy.config, cfg
@@ -580,7 +580,7 @@ def _policy_networks(state, cfg: Config, spec: str):
                        ("dynamics.decision_steps", theirs.dynamics.decision_steps, ours.dynamics.decision_steps)):
         if a != b:
             raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")
-    for name in ("ego_speed", "section_end"):
+    for name, _ in OPTIONAL_FEATURES:
         if getattr(theirs.observation, name) and not getattr(ours.observation, name):
             raise UsageError(f"train.init_policy {spec}: it observes observation.{name}, this run does not")
     mine = extra_names(ours)

@@ -44,6 +44,11 @@ FEATURES = ("dx", "dy", "dvx", "dvy", "dn")
 ROAD_FEATURES = ("dp_r", "dp_l", "dp_c", "dn_0")
 EGO_SPEED_FEATURES = ("v_x0", "v_y0")  # observation.ego_speed
 SECTION_END_FEATURES = ("dp_e",)  # observation.section_end
+# The values after the 24, in their order in the observation: the ``observation`` flag that turns each group on.
+OPTIONAL_FEATURES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("ego_speed", EGO_SPEED_FEATURES),
+    ("section_end", SECTION_END_FEATURES),
+)
 OBSERVATION_NAMES: tuple[str, ...] = tuple(f"{r}.{f}" for r in ROLE_NAMES for f in FEATURES) + ROAD_FEATURES
 OBSERVATION_SIZE = len(OBSERVATION_NAMES)  # 24: the paper's state
 _LEADER_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])  # dy = y_0 - y_i is negative for a leader
@@ -122,8 +127,7 @@ def normalisation_scale(cfg: Config) -> np.ndarray:
 
 def extra_names(cfg: Config) -> tuple[str, ...]:
     """The names of the values after the paper's 24: the ego's speeds, then dp_e, where enabled."""
-    return ((EGO_SPEED_FEATURES if cfg.observation.ego_speed else ())
-            + (SECTION_END_FEATURES if cfg.observation.section_end else ()))
+    return tuple(name for flag, names in OPTIONAL_FEATURES if getattr(cfg.observation, flag) for name in names)
 
 
 def observation_names(cfg: Config) -> tuple[str, ...]:
