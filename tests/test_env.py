@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import hybridlane
 from hybridlane.envs import LaneChangeEnv
-from hybridlane.sim.observation import OBSERVATION_NAMES, observation_names
+from hybridlane.sim.observation import OBSERVATION_NAMES, extra_bounds, extra_names, observation_names
 from hybridlane.sim.rewards import TERM_NAMES, weight_vector
 
 from conftest import place
@@ -202,6 +202,19 @@ def test_section_end_observation_appends_the_egos_distance_to_the_end(normalize,
     if not normalize:
         assert obs[:24] == pytest.approx(obs_plain)  # the paper's 24 values are unchanged
     assert env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize("ego_speed", [False, True])
+def test_section_end_alone_is_scaled_by_the_sections_length(ego_speed):
+    """dp_e's scale and bound follow it wherever it sits after the 24 (observation.OPTIONAL_FEATURES)."""
+    cfg = {"observation": {"section_end": True, "ego_speed": ego_speed, "normalize": True}}
+    env = LaneChangeEnv(scenario=1, config=cfg, preset="default")
+    assert len(extra_bounds(env.cfg)) == len(extra_names(env.cfg)) == 1 + 2 * ego_speed
+    obs, _ = env.reset(seed=0)
+    assert obs[-1] == pytest.approx(1.0)  # (L - y_0) / L at y_0 = 0
+    # the Box's bound on dp_e: (L + perturb_position) / L, raw units over the scale
+    length, slack = env.cfg.road.section_length, env.cfg.traffic.perturb_position
+    assert env.observation_space.high[-1] == pytest.approx((length + slack) / length)
 
 
 @pytest.mark.parametrize("backend", ["numba", "numpy"])

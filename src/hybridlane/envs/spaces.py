@@ -7,7 +7,7 @@ from gymnasium import spaces
 
 from hybridlane.config import Config
 from hybridlane.sim.actions import NUM_DECISIONS
-from hybridlane.sim.observation import extra_bounds, observation_scale
+from hybridlane.sim.observation import extra_bounds, extra_names, observation_scale
 
 
 def observation_bounds(cfg: Config) -> np.ndarray:
@@ -19,7 +19,7 @@ def observation_bounds(cfg: Config) -> np.ndarray:
     per_role = [2.0 * road, gap, 2.0 * dyn.lateral_speed_max, dyn.longitudinal_speed_max, 1.0]
     extras = list(extra_bounds(cfg))
     if cfg.observation.section_end:
-        extras[-1] += cfg.traffic.perturb_position
+        extras[extra_names(cfg).index("dp_e")] += cfg.traffic.perturb_position
     return np.array(per_role * 4 + [2.0 * road, 2.0 * road, 2.0 * road, 1.0] + extras)
 
 

@@ -580,9 +580,9 @@ def _policy_networks(state, cfg: Config, spec: str):
                        ("dynamics.decision_steps", theirs.dynamics.decision_steps, ours.dynamics.decision_steps)):
         if a != b:
             raise UsageError(f"train.init_policy {spec}: its {name} is {a!r}, this run's is {b!r}")
-    for name, _ in OPTIONAL_FEATURES:
-        if getattr(theirs.observation, name) and not getattr(ours.observation, name):
-            raise UsageError(f"train.init_policy {spec}: it observes observation.{name}, this run does not")
+    for group in OPTIONAL_FEATURES:
+        if getattr(theirs.observation, group.flag) and not getattr(ours.observation, group.flag):
+            raise UsageError(f"train.init_policy {spec}: it observes observation.{group.flag}, this run does not")
     mine = extra_names(ours)
     new_rows = [i for i, n in enumerate(mine) if n not in extra_names(theirs)]
     actor_params, critic_params = jax.device_get(policy.actor_params), jax.device_get(policy.critic_params)

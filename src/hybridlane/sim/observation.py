@@ -35,6 +35,9 @@ headway d, so it triggers no safety penalty and leaves R3 at the free-flow speed
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 
 from hybridlane.config import Config
@@ -44,10 +47,22 @@ FEATURES = ("dx", "dy", "dvx", "dvy", "dn")
 ROAD_FEATURES = ("dp_r", "dp_l", "dp_c", "dn_0")
 EGO_SPEED_FEATURES = ("v_x0", "v_y0")  # observation.ego_speed
 SECTION_END_FEATURES = ("dp_e",)  # observation.section_end
-# The values after the 24, in their order in the observation: the ``observation`` flag that turns each group on.
-OPTIONAL_FEATURES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("ego_speed", EGO_SPEED_FEATURES),
-    ("section_end", SECTION_END_FEATURES),
+
+
+@dataclass(frozen=True)
+class OptionalFeature:
+    """A group of values after the 24, observed where ``observation.<flag>`` is set."""
+
+    flag: str
+    names: tuple[str, ...]
+    scale: Callable[[Config], tuple[float, ...]]  # per value, in its unit: the divisor where normalised
+
+
+# The values after the 24, in their order in the observation (``extra_values`` builds them in this order).
+OPTIONAL_FEATURES: tuple[OptionalFeature, ...] = (
+    OptionalFeature("ego_speed", EGO_SPEED_FEATURES,
+                    lambda cfg: (cfg.dynamics.lateral_speed_max, cfg.dynamics.longitudinal_speed_max)),  # m/s
+    OptionalFeature("section_end", SECTION_END_FEATURES, lambda cfg: (cfg.road.section_length,)),  # m
 )
 OBSERVATION_NAMES: tuple[str, ...] = tuple(f"{r}.{f}" for r in ROLE_NAMES for f in FEATURES) + ROAD_FEATURES
 OBSERVATION_SIZE = len(OBSERVATION_NAMES)  # 24: the paper's state
@@ -125,9 +140,13 @@ def normalisation_scale(cfg: Config) -> np.ndarray:
     return np.array(per_role * 4 + [road, road, road, 1.0])
 
 
+def _observed(cfg: Config) -> tuple[OptionalFeature, ...]:
+    return tuple(group for group in OPTIONAL_FEATURES if getattr(cfg.observation, group.flag))
+
+
 def extra_names(cfg: Config) -> tuple[str, ...]:
     """The names of the values after the paper's 24: the ego's speeds, then dp_e, where enabled."""
-    return tuple(name for flag, names in OPTIONAL_FEATURES if getattr(cfg.observation, flag) for name in names)
+    return tuple(name for group in _observed(cfg) for name in group.names)
 
 
 def observation_names(cfg: Config) -> tuple[str, ...]:
@@ -143,9 +162,7 @@ def observation_size(cfg: Config) -> int:
 def extra_bounds(cfg: Config) -> np.ndarray:
     """The scale of each value after the 24: the speed bounds (m/s) of (v_x0, v_y0), the section's length
     (m) of dp_e. They are the divisors where normalised; environments/spaces.py bounds the Box with them."""
-    speeds = [cfg.dynamics.lateral_speed_max, cfg.dynamics.longitudinal_speed_max] if cfg.observation.ego_speed else []
-    end = [cfg.road.section_length] if cfg.observation.section_end else []
-    return np.array(speeds + end, dtype=float)
+    return np.array([bound for group in _observed(cfg) for bound in group.scale(cfg)], dtype=float)
 
 
 def observation_scale(cfg: Config) -> np.ndarray:
