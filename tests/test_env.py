@@ -336,6 +336,45 @@ def test_time_gap_window_charges_only_near_the_end(backend):
 
 
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_time_gap_progress_is_the_hinges_rate_of_change(backend):
+    """reward.time_gap_progress on the step below: the gap g = 70.095 m to V4 (6 m/s) opens at 6 - 5.1 =
+    0.9 m/s, but the ego accelerates at 1 m/s^2, so e = (g - 10) / (2 * 5.1) - 1 changes at (0.9 * 5.1 -
+    60.095 * 1.0) / (2 * 5.1^2) = -1.0670 1/s: the hinge shrinks, and the step pays p dt 1.0670 on top of
+    the hinge itself (p 2, dt 0.1 s); in a window not yet open, that alone."""
+    rate = (0.9 * 5.1 - 60.095 * 1.0) / (2.0 * 5.1**2)
+    hinge = abs((70.095 - 10.0) / (2.0 * 5.1) - 1.0) - 0.25
+    for window, expected in ((0.0, -hinge - 2.0 * 0.1 * rate), (71.5, -2.0 * 0.1 * rate)):
+        env = LaneChangeEnv(scenario=2, preset="paper", backend=backend,
+                            config={"reward": {"time_gap_cap": 10.0, "time_gap_progress": 2.0,
+                                               "time_gap_window": window, "weights": {"time_gap": 2.0}}})
+        env.reset(seed=0)
+        _, reward, _, _, info = env.step((2, np.array([0.3, 1.0])))
+        assert info["reward_terms"]["time_gap"] == pytest.approx(expected, rel=1e-6)
+        assert reward == pytest.approx(np.array([info["reward_terms"][n] for n in TERM_NAMES]) @ weight_vector(env.cfg))
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_time_gap_progress_sums_to_the_error_it_removes(backend):
+    """Over a catch-up the shaping telescopes (potential-based): in scenario 2 the ego, in lane 1, accelerates
+    at 0.5 m/s^2 towards its ideal lane's leader V4 (6 m/s); the progress parts summed over the steps equal p
+    times the hinge's drop, up to the rate's Euler error (dt 0.1 s)."""
+    cfg = {"reward": {"time_gap_cap": 10.0, "weights": {"time_gap": 1.0}}}
+    plain = LaneChangeEnv(scenario=2, preset="paper", backend=backend, config=cfg)
+    shaped = LaneChangeEnv(scenario=2, preset="paper", backend=backend,
+                           config={"reward": {**cfg["reward"], "time_gap_progress": 1.0}})
+    plain.reset(seed=0)
+    shaped.reset(seed=0)
+    hinges, progress = [], 0.0
+    for _ in range(40):  # 4 s at a_y 0.5 m/s^2 in lane 1: v_y0 5 -> 7 m/s, past V4's 6 m/s
+        *_, info_plain = plain.step((2, np.array([0.0, 0.5])))
+        *_, info = shaped.step((2, np.array([0.0, 0.5])))
+        hinges.append(-info_plain["reward_terms"]["time_gap"])
+        progress += info["reward_terms"]["time_gap"] - info_plain["reward_terms"]["time_gap"]
+    assert hinges[-1] < hinges[0] - 1.0  # the catch-up removes more than 1 of the error
+    assert progress == pytest.approx(hinges[0] - hinges[-1], rel=0.05)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 def test_time_gap_term_measures_the_ideal_lanes_leader(backend):
     """Scenario 2, the step above: the ego (lane 1, y 0.505 m, 5.1 m/s) has lane 2 as its ideal lane, whose
     leader is 70.6 - 0.505 m ahead: T = (70.095 - 10) / 5.1 s, |T / 2 - 1| - 0.25 = 4.642 (cap raised to 10)."""

@@ -41,6 +41,8 @@ VARIANTS = [  # (preset, overrides): the options that change the step's arithmet
     ("default", {"reward": {"lane_keeping_linear": 0.7}, **SHORT_ROAD}),
     ("default", {"reward": {"time_gap_tolerance": 0.1, "time_gap_cap": 0.7, "weights": {"time_gap": 30.0}}}),
     ("default", {"reward": {"time_gap_window": 3.0, "weights": {"time_gap": 5.0}}, **SHORT_ROAD}),  # off, then on
+    ("default", {"reward": {"time_gap_window": 3.0, "time_gap_progress": 20.0, "time_gap_cap": 3.0,
+                            "weights": {"time_gap": 5.0}}, **SHORT_ROAD}),  # the shaping in and out of the window
     ("default", {"dynamics": {"shield_inverse_ttc": 0.1}}),  # the filter runs before either backend's step
     ("default", {"observation": {"ego_speed": True}}),
     ("paper", {"observation": {"ego_speed": True, "normalize": True}, **SHORT}),

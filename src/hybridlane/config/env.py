@@ -160,6 +160,14 @@ class RewardConfig:
             "instead of every step of the catch-up; the 24 values do not show the end, so observe it "
             "(observation.section_end); 0 = every step",
     )
+    time_gap_progress: float = param(
+        0.0, "", "ours: potential-based shaping (Ng et al. 1999)", lo=0.0,
+        doc="adds to the time-gap term, on every step and in or out of its window, this times dt d(Phi)/dt, Phi "
+            "minus the hinge |T / tau - 1| - tolerance (capped): over a catch-up it sums to about this times the "
+            "error it removes, however fast, and drifting out of the band costs as much at once; so it credits the "
+            "catch-up when it happens rather than when the window charges its result, without the every-step "
+            "term's premium on hurrying; weighted with the term by reward.weights.time_gap; 0 = none",
+    )
     terminal_penalty: float = param(
         0.0, "", "ours (DECISIONS.md trial)", hi=0.0,
         doc="added once, raw units, when an episode ends in a collision or a boundary exit",

@@ -134,6 +134,7 @@ class Simulation:
         self._ttc_threshold = rc.inverse_ttc_threshold
         self._time_gap_tolerance, self._time_gap_cap = rc.time_gap_tolerance, rc.time_gap_cap
         self._time_gap_window = rc.time_gap_window
+        self._time_gap_progress = rc.time_gap_progress
         self._tie_previous = rc.ideal_lane_tie != "current"
         self._section_length = road.section_length
         self._body = np.array([road.vehicle_width, road.vehicle_length])[:, None, None]
@@ -294,6 +295,11 @@ class Simulation:
                               out=out[8])
         if self._time_gap_window:  # only within the window before the end (criterion 5's settled steps)
             out[8] *= rewards.time_left_rows(data[1], data[3], self._section_length) <= self._time_gap_window
+        if self._time_gap_progress:  # the shaping part, on every step
+            out[8] += rewards.time_gap_progress_rows(
+                np.where(in_ideal, dist[1, 0], dist[1, 2]), np.where(in_ideal, p.found[0], p.found[2]), data[3, 0],
+                np.where(in_ideal, block[3, 0], block[3, 2]), data[5, 0], self._tau, self._standstill,
+                self._time_gap_tolerance, self._time_gap_cap, self._time_gap_progress, self._dt)
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""

@@ -47,8 +47,8 @@ NUM_LANE_SLOTS = 3  # lanes are indexed 1, 2 (slot 0 unused), as in sentinel_tab
  C_VEHICLE_WIDTH, C_VEHICLE_LENGTH, C_TTC_CAP, C_SECTION_LENGTH, C_FREE_FLOW, C_DELTA_1, C_DELTA_2, C_DELTA_3,
  C_FLOOR, C_BOUND, C_TAU, C_STANDSTILL, C_R5_MAGNITUDE, C_VX_MAX, C_TERMINAL_PENALTY, C_TIME_LIMIT, C_OUT_SCALE,
  C_PROJECTION_TOLERANCE, C_TTC_THRESHOLD, C_TTC_DELTA_1, C_TTC_DELTA_2, C_R4_CEILING, C_TIME_GAP_TOLERANCE,
- C_TIME_GAP_CAP, C_R4_SLOPE, C_TIME_GAP_WINDOW) = range(35)
-C_CENTRES = 35  # [3] Eq. 8's centre of lane n at C_CENTRES + n
+ C_TIME_GAP_CAP, C_R4_SLOPE, C_TIME_GAP_WINDOW, C_TIME_GAP_PROGRESS) = range(36)
+C_CENTRES = 36  # [3] Eq. 8's centre of lane n at C_CENTRES + n
 C_SENTINELS = C_CENTRES + NUM_LANE_SLOTS  # [5, 4, 3] sentinel_table
 C_SCALE = C_SENTINELS + NUM_FEATURES * NUM_ROLES * NUM_LANE_SLOTS  # [24] normalisation divisors
 C_WEIGHTS = C_SCALE + OBSERVATION_SIZE  # [NUM_TERMS]
@@ -95,7 +95,7 @@ def constants(cfg: Config, profiled: np.ndarray, weighted_rows: np.ndarray) -> t
     cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2] = inverse_ttc_thresholds(rc)
     cf[C_R4_CEILING], cf[C_R4_SLOPE] = lane_keeping_ceiling(rc), lane_keeping_slope(rc)
     cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP] = rc.time_gap_tolerance, rc.time_gap_cap
-    cf[C_TIME_GAP_WINDOW] = rc.time_gap_window
+    cf[C_TIME_GAP_WINDOW], cf[C_TIME_GAP_PROGRESS] = rc.time_gap_window, rc.time_gap_progress
     cf[C_CENTRES:C_SENTINELS] = (np.arange(NUM_LANE_SLOTS) - 0.5) * road.lane_width
     cf[C_SENTINELS:C_SCALE] = sentinel_table(cfg).ravel()
     cf[C_SCALE:C_WEIGHTS] = normalisation_scale(cfg)
@@ -265,6 +265,7 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
     vehicle_width, cap, vx_max, magnitude = cf[C_VEHICLE_WIDTH], cf[C_TTC_CAP], cf[C_VX_MAX], cf[C_R5_MAGNITUDE]
     ttc_threshold, ttc_delta_1, ttc_delta_2 = cf[C_TTC_THRESHOLD], cf[C_TTC_DELTA_1], cf[C_TTC_DELTA_2]
     time_gap_tolerance, time_gap_cap, time_gap_window = cf[C_TIME_GAP_TOLERANCE], cf[C_TIME_GAP_CAP], cf[C_TIME_GAP_WINDOW]
+    time_gap_progress = cf[C_TIME_GAP_PROGRESS]
     rows = np.empty(OBSERVATION_SIZE)
     found = np.empty(NUM_ROLES, np.bool_)
     best, who = np.empty(NUM_ROLES), np.empty(NUM_ROLES, np.int64)
@@ -367,6 +368,13 @@ def step_kernel(data, t, k, params, profile_accel, previous, cf, ci, record, obs
                 sub[8] = -gap_err
             else:
                 sub[8] = 0.0
+            if time_gap_progress > 0.0 and found[lead] and vy0 > 0.0:  # time_gap_progress_rows, every step
+                headway = abs(rows[NUM_FEATURES * lead + 1]) - standstill
+                rel = headway / (tau * vy0) - 1.0
+                beyond = abs(rel) - time_gap_tolerance
+                if 0.0 < beyond < time_gap_cap:
+                    de_dt = (-rows[NUM_FEATURES * lead + 3] * vy0 - headway * ay0) / (tau * vy0 * vy0)
+                    sub[8] -= time_gap_progress * dt * _sign(rel) * de_dt
             for q in range(NUM_TERMS):
                 fo[F_TERMS + q, e] = sub[q] if i == 0 else fo[F_TERMS + q, e] + sub[q]
             # events

@@ -266,6 +266,22 @@ def time_gap_rows(gap, counts, vy0, tau: float, standstill: float, tolerance: fl
     return np.negative(err, out=out)
 
 
+def time_gap_progress_rows(gap, counts, vy0, dvy, ay0, tau: float, standstill: float, tolerance: float,
+                           cap: float, progress: float, dt: float) -> np.ndarray:
+    """``reward.time_gap_progress``'s part of the time-gap term [E]: ``progress`` times dt dPhi/dt, Phi = -h,
+    h = min(max(|e| - tolerance, 0), cap), e = (gap - d_s) / (tau v_y0) - 1, from the current state: the gap
+    closes at -dvy (dvy = v_y0 - v_y,leader, the state's S1) and de/dt = (-dvy v_y0 - (gap - d_s) a_y0) /
+    (tau v_y0^2). h moves only between the tolerance and the cap; 0 without a leader or at a standstill."""
+    moving = np.greater(vy0, 0.0)
+    v = np.where(moving, vy0, 1.0)
+    headway = np.subtract(gap, standstill)
+    e = headway / (tau * v) - 1.0
+    de_dt = (-dvy * v - headway * ay0) / (tau * v * v)
+    beyond = np.abs(e) - tolerance
+    active = moving & counts & (beyond > 0.0) & (beyond < cap)
+    return np.where(active, -progress * dt * np.sign(e) * de_dt, 0.0)
+
+
 def time_left_rows(y: np.ndarray, vy: np.ndarray, section_length: float) -> np.ndarray:
     """When the episode's end comes (s) at constant speeds: the least (section_length - y) / v_y over the
     vehicles ``y``, ``vy`` [N, E] that move forward [E]; inf where none does (``reward.time_gap_window``)."""
