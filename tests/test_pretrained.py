@@ -64,11 +64,10 @@ def test_no_lingering_and_never_alongside_v2(results, name):
     assert crit["v2"]["holds"], crit["v2"]
 
 
-# The shipped policies whose comparison with MOBIL+IDM does not hold yet (docs/research-log.md, "The edges of Eq. 30
-# and R4's hurry"): all four went through refine stages (MANIFEST.json), but in s4 the inverse-TTC stages
-# that take it below MOBIL+IDM's inverse TTC cost the time gap, and its C stays above MOBIL+IDM's. A planned
-# manoeuvre shows that both can hold (tools/s4_plan.py: C 0.226, ITTC 0.090; docs/research-log.md, session 11).
-BEHIND_MOBIL = {"s4"}
+# The shipped policies whose comparison with MOBIL+IDM does not hold yet: none since session 24, when s4's
+# gentler stage policy replaced the one that kept the time gap but drove harder than MOBIL+IDM
+# (docs/research-log.md, "Shipping scenario 4's gentler policy"). Name one here to mark it as an expected failure.
+BEHIND_MOBIL: set[str] = set()
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
