@@ -242,3 +242,18 @@ def test_s4_plan_rank_weights_solves_the_margin_lp_by_hand():
     other_terms[comfort] = 0.0  # now the other is smoother and never fails: no weights rank the plan first
     text = plan.rank_weights({"plan": (plan_terms, 0.0), "other": (other_terms, 0.0)}, weights)
     assert "cannot rank the plans first" in text and "comfort 0," in text
+
+
+def test_s4_clone_refuses_demonstrations_of_another_width(tmp_path, capsys):
+    """The shipped s4 observes 25 values (the section's end); 24-value demonstrations are a one-line error."""
+    from hybridlane.cli import run_tool
+
+    clone = _tool("s4_clone")
+    demos = tmp_path / "demos.npz"
+    np.savez(demos, obs=np.zeros((4, 24), np.float32), k=np.zeros(4, np.int32), u=np.zeros((4, 2), np.float32),
+             step=np.arange(4), episode=np.zeros(4, np.int64))
+    out = tmp_path / "clone.msgpack"
+    rc = run_tool(clone.main, "s4_clone.py", ["clone", "--demos", str(demos), "--steps", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "its states have 24 values" in err and "observes 25" in err
+    assert not out.exists()

@@ -12,7 +12,9 @@ of the section), which the state does not show.
 
 - ``demos``: plans on perturbed training starts (other seeds than the evaluation's 1000), replayed through
   the simulation core, recorded per decision step as (s, k, (a_x, a_y)), with the step and the episode.
-- ``clone``: from a start policy (default ``pretrained:s4``), the actor regresses on the demonstrated
+- ``clone``: from a start policy (default ``pretrained:s4``; since session 24 it observes the section's end
+  too, so demonstrations of the 24 values need the earlier one,
+  ``git show b8879da:src/hybridlane/pretrained/s4.msgpack``), the actor regresses on the demonstrated
   commands in its [-1, 1] output (a_y in every k's row, a_x in the demonstrated k's row), and the critic
   learns the demonstrated k by DQfD's large-margin loss (Hester et al. 2018):
   ``max_k [Q(s, k, x_k(s)) + l(k_E, k)] - Q(s, k_E, x_kE(s))``, l = ``--margin`` off k_E. ``--drop-last S``
@@ -354,11 +356,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.out}: {len(data['a_y'])} labels, tiers {np.bincount(data['tier'], minlength=5).tolist()}, "
               f"{time.time() - t0:.0f} s")
         return 0
+    from hybridlane.experiments import UsageError
+    from hybridlane.sim.observation import observation_size
+
     start = load_policy(args.start)
     if args.fresh is not None:  # a bad override is a ConfigError: one line (hybridlane.cli.run_tool)
         start = fresh_policy(start, args.fresh, args.seed)
-    policy = clone(start, [dict(np.load(f)) for f in args.demos],
-                   [dict(np.load(f)) for f in args.relabels], args.steps, args.lr, args.margin, args.drop_last,
+    demos, relabelled = [dict(np.load(f)) for f in args.demos], [dict(np.load(f)) for f in args.relabels]
+    width = observation_size(start.config)
+    for name, d in zip(args.demos + args.relabels, demos + relabelled):
+        if d["obs"].shape[1] != width:
+            raise UsageError(f"{name}: its states have {d['obs'].shape[1]} values, the start {args.start} observes "
+                             f"{width} (pretrained:s4 observes the section's end since session 24; the earlier one: "
+                             "git show b8879da:src/hybridlane/pretrained/s4.msgpack > s4-start.msgpack)")
+    policy = clone(start, demos, relabelled, args.steps, args.lr, args.margin, args.drop_last,
                    args.keep_tiers, args.seed, decay=args.decay, anchor=args.anchor)
     networks = SimpleNamespace(actor=policy.actor_params, critic=policy.critic_params)  # what policy_payload reads
     write_msgpack(Path(args.out), POLICY_FORMAT, policy_payload(policy.config, networks, SCENARIO, 0))
