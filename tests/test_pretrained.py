@@ -16,7 +16,9 @@ from hybridlane.config import preset
 from hybridlane.experiments.checks import EXPECTED_LANES  # lanes entered, in order, per scenario
 
 MANIFEST = resources.files("hybridlane").joinpath("pretrained", "MANIFEST.json")
-SHIPPED = sorted(json.loads(MANIFEST.read_text())) if MANIFEST.is_file() else []
+NAMES = sorted(json.loads(MANIFEST.read_text())) if MANIFEST.is_file() else []
+SHIPPED = [n for n in NAMES if "-" not in n]  # the default preset's, sN
+PAPER = [n for n in NAMES if n.endswith("-paper")]  # the paper preset's, sN-paper: shown to fail, not checked
 EPISODES = 20
 
 
@@ -43,6 +45,20 @@ def test_something_is_shipped():
         entry = json.loads(MANIFEST.read_text())[name]
         assert {"command", "seed", "package_version", "episodes"} <= set(entry)
         assert resources.files("hybridlane").joinpath("pretrained", f"{name}.msgpack").is_file()
+
+
+@pytest.mark.parametrize("name", PAPER)
+def test_the_paper_presets_policies_are_the_paper_preset(name):
+    """``pretrained:sN-paper``: what ``reproduce`` trained with ``--presets paper`` (Table 4's paper row under
+    ``--pretrained``), with the paper preset's decision step, discount and algorithm."""
+    from hybridlane.agents.policy import load_policy
+
+    entry = json.loads(MANIFEST.read_text())[name]
+    assert entry["preset"] == "paper" and {"command", "seed", "package_version", "episodes"} <= set(entry)
+    cfg, paper = load_policy(f"pretrained:{name}").config, preset("paper")
+    assert (cfg.dynamics.decision_steps, cfg.agent.gamma, cfg.agent.algo) == (
+        paper.dynamics.decision_steps, paper.agent.gamma, paper.agent.algo)
+    assert entry["scenario"] == int(name[1:].split("-")[0])
 
 
 @pytest.mark.parametrize("name", SHIPPED)

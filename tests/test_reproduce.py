@@ -142,7 +142,10 @@ def test_pretrained_evaluates_the_shipped_policies(tmp_path):
     for scenario in (1, 3):
         assert f"| {shipped[scenario][0]}-default (seed {shipped[scenario][1]}) | {scenario} |" in report
     seeds = {1: shipped[1][1], 3: shipped[3][1]}
-    assert f"- shipped policies' training seeds (scenario: seed): {seeds}" in report
+    assert f"- shipped policies' training seeds, {shipped[1][0]}-default (scenario: seed): {seeds}" in report
+    paper = shipped_policies("paper")  # the paper preset's, where shipped, beside them (Table 4's paper row)
+    for scenario in set(paper) & {1, 3}:
+        assert (str(scenario), f"{paper[scenario][0]}-paper") in controllers
     assert "- training (" not in report  # nothing was trained
 
 

@@ -2,7 +2,8 @@
 
 ``load_policy(spec)`` takes a run directory (its ``policy.msgpack``, else its
 ``checkpoint.msgpack``), a policy or checkpoint file, or ``pretrained:sN`` (a policy
-shipped under ``hybridlane/pretrained/sN.msgpack``). The policy acts greedily:
+shipped under ``hybridlane/pretrained/sN.msgpack``; ``pretrained:sN-paper``, the paper
+preset's). The policy acts greedily:
 ``k = argmax_k Q(s, k, x_k(s))`` and the parameters ``x_k(s)`` of that k.
 """
 

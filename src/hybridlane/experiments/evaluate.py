@@ -353,7 +353,7 @@ def _json_safe(value: Any) -> Any:
 # -- command line --------------------------------------------------------------------------------
 def add_arguments(parser) -> None:
     parser.add_argument("--controller", metavar="NAME", help="a built-in controller: mobil-idm (Sec. 4.2)")
-    parser.add_argument("--policy", metavar="SPEC", help="a trained policy: run directory, checkpoint, or pretrained:sN")
+    parser.add_argument("--policy", metavar="SPEC", help="a trained policy: run directory, checkpoint, pretrained:sN or pretrained:sN-paper")
     parser.add_argument("--scenario", metavar="N", help="1-4 (Table 3); a policy's own scenario by default")
     parser.add_argument("--episodes", metavar="N", default="100", help="perturbed episodes (default 100)")
     parser.add_argument("--seed", metavar="S", default="0", help="seed of the episodes' starts (default 0)")

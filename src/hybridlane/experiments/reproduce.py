@@ -100,15 +100,15 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
 
     # 1. training
     start = time.perf_counter()
-    if plan.pretrained:  # the shipped policies (default preset), for the scenarios that have one
+    if plan.pretrained:  # the shipped policies of both presets, for the scenarios that have one
         shipped = shipped_policies()
         missing = [s for s in plan.scenarios if s not in shipped]
         if missing:
             _stage(f"no shipped policy for scenario {', '.join(map(str, missing))}: MOBIL+IDM only there")
-        for scenario in plan.scenarios:
-            if scenario in shipped:
-                algo, seed = shipped[scenario]
-                policies[(label(algo, "default"), scenario, seed)] = f"pretrained:s{scenario}"
+        for preset_name in ("default", "paper"):
+            for scenario, (algo, seed) in shipped_policies(preset_name).items():
+                if scenario in plan.scenarios:
+                    policies[(label(algo, preset_name), scenario, seed)] = f"pretrained:{shipped_name(scenario, preset_name)}"
     else:
         from hybridlane.agents.checkpoint import CHECKPOINT_NAME
         from hybridlane.experiments.refine import final_run_dir, train_and_refine, training_done
@@ -188,7 +188,8 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
                       "agents are barely trained. `hybridlane reproduce --pretrained` evaluates the shipped policies.")
     report = write_report(
         out, rows=rows, figures=figures, animations=animations, configs=configs,
-        seeds={**({"shipped policies' training seeds (scenario: seed)": {s: seed for _, s, seed in policies}}
+        seeds={**({f"shipped policies' training seeds, {lbl} (scenario: seed)":
+                   {s: seed for l, s, seed in policies if l == lbl} for lbl in dict.fromkeys(l for l, _, _ in policies)}
                   if plan.pretrained else {f"training ({p})": list(plan.seeds_for(p)) for p in plan.presets}),
                "evaluation": [plan.eval_seed]},
         wall_times=wall,
@@ -367,14 +368,22 @@ def _sigterm_as_ctrl_c():
         signal.signal(signal.SIGTERM, old)
 
 
-def shipped_policies() -> dict[int, tuple[str, int]]:
-    """{scenario: (algorithm, training seed)} of the policies shipped in ``hybridlane/pretrained`` (MANIFEST.json)."""
+def shipped_name(scenario: int, preset_name: str = "default") -> str:
+    """The name of a shipped policy, ``pretrained:<name>``: ``sN`` for the ``default`` preset, ``sN-paper``."""
+    return f"s{scenario}" if preset_name == "default" else f"s{scenario}-{preset_name}"
+
+
+def shipped_policies(preset_name: str = "default") -> dict[int, tuple[str, int]]:
+    """{scenario: (algorithm, training seed)} of the policies of a preset shipped in ``hybridlane/pretrained``
+    (MANIFEST.json; an entry's ``preset`` is ``default`` where it names none)."""
     from importlib import resources
 
     manifest = resources.files("hybridlane").joinpath("pretrained", "MANIFEST.json")
     if not manifest.is_file():
         return {}
-    return {int(name[1:]): (entry["algo"], int(entry["seed"])) for name, entry in json.loads(manifest.read_text()).items()}
+    entries = json.loads(manifest.read_text()).items()
+    return {int(entry["scenario"]): (entry["algo"], int(entry["seed"])) for name, entry in entries
+            if entry.get("preset", "default") == preset_name and name == shipped_name(int(entry["scenario"]), preset_name)}
 
 
 def _algos(plan: Plan, preset_name: str) -> tuple[str, ...]:
