@@ -101,12 +101,12 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
     # 1. training
     start = time.perf_counter()
     if plan.pretrained:  # the shipped policies of both presets, for the scenarios that have one
-        shipped = shipped_policies()
-        missing = [s for s in plan.scenarios if s not in shipped]
+        shipped = {p: shipped_policies(p) for p in ("default", "paper")}
+        missing = [s for s in plan.scenarios if s not in shipped["default"]]
         if missing:
             _stage(f"no shipped policy for scenario {', '.join(map(str, missing))}: MOBIL+IDM only there")
-        for preset_name in ("default", "paper"):
-            for scenario, (algo, seed) in shipped_policies(preset_name).items():
+        for preset_name, by_scenario in shipped.items():
+            for scenario, (algo, seed) in by_scenario.items():
                 if scenario in plan.scenarios:
                     policies[(label(algo, preset_name), scenario, seed)] = f"pretrained:{shipped_name(scenario, preset_name)}"
     else:
@@ -186,11 +186,12 @@ def reproduce(out: str | Path, plan: Plan, progress: bool = True) -> dict[str, A
         quick_note = (f"Training budgets far below the paper's 2000 (3000 for scenario 4): {budgets}; "
                       f"{plan.eval_episodes} perturbed evaluation episodes per scenario instead of 100, so the "
                       "agents are barely trained. `hybridlane reproduce --pretrained` evaluates the shipped policies.")
+    shipped_seeds: dict[str, dict[int, int]] = {}  # label -> {scenario: training seed}, with --pretrained
+    for lbl, scenario, seed in policies if plan.pretrained else ():
+        shipped_seeds.setdefault(f"shipped policies' training seeds, {lbl} (scenario: seed)", {})[scenario] = seed
     report = write_report(
         out, rows=rows, figures=figures, animations=animations, configs=configs,
-        seeds={**({f"shipped policies' training seeds, {lbl} (scenario: seed)":
-                   {s: seed for l, s, seed in policies if l == lbl} for lbl in dict.fromkeys(l for l, _, _ in policies)}
-                  if plan.pretrained else {f"training ({p})": list(plan.seeds_for(p)) for p in plan.presets}),
+        seeds={**(shipped_seeds if plan.pretrained else {f"training ({p})": list(plan.seeds_for(p)) for p in plan.presets}),
                "evaluation": [plan.eval_seed]},
         wall_times=wall,
         quick=plan.quick, quick_note=quick_note, paper_preset_confirmation=_paper_preset_text(rows), criteria=criteria,

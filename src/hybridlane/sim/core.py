@@ -290,16 +290,15 @@ class Simulation:
         rewards.inverse_ttc_rows(block, dist, p.found, delta_1, delta_2, self._vehicle_width, self._ttc_cap,
                                  out=out[7], near=ttc_near, threshold=self._ttc_threshold)
         in_ideal = p.lanes[0] == p.target  # the ideal lane's leader: V1 in it, else V3
-        rewards.time_gap_rows(np.where(in_ideal, dist[1, 0], dist[1, 2]), np.where(in_ideal, p.found[0], p.found[2]),
-                              data[3, 0], self._tau, self._standstill, self._time_gap_tolerance, self._time_gap_cap,
-                              out=out[8])
+        lead_gap, has_lead = np.where(in_ideal, dist[1, 0], dist[1, 2]), np.where(in_ideal, p.found[0], p.found[2])
+        rewards.time_gap_rows(lead_gap, has_lead, data[3, 0], self._tau, self._standstill, self._time_gap_tolerance,
+                              self._time_gap_cap, out=out[8])
         if self._time_gap_window:  # only within the window before the end (criterion 5's settled steps)
             out[8] *= rewards.time_left_rows(data[1], data[3], self._section_length) <= self._time_gap_window
         if self._time_gap_progress:  # the shaping part, on every step
             out[8] += rewards.time_gap_progress_rows(
-                np.where(in_ideal, dist[1, 0], dist[1, 2]), np.where(in_ideal, p.found[0], p.found[2]), data[3, 0],
-                np.where(in_ideal, block[3, 0], block[3, 2]), data[5, 0], self._tau, self._standstill,
-                self._time_gap_tolerance, self._time_gap_cap, self._time_gap_progress, self._dt)
+                lead_gap, has_lead, data[3, 0], np.where(in_ideal, block[3, 0], block[3, 2]), data[5, 0], self._tau,
+                self._standstill, self._time_gap_tolerance, self._time_gap_cap, self._time_gap_progress, self._dt)
 
     def step(self, k: np.ndarray, params: np.ndarray, record: bool = False) -> StepResult:
         """Hold action (k [E], (a_x, a_y) [E, 2]) for ``dynamics.decision_steps`` physics steps."""
