@@ -62,10 +62,12 @@ def test_run_directory_and_determinism(tiny, tmp_path):
     assert scalars(c)[0]["return"] != rows[0]["return"] or scalars(c)[3]["critic_loss"] != rows[3]["critic_loss"]
 
 
-def test_resume_repeats_the_uninterrupted_run(tiny, tmp_path):
-    full = train(tiny, 1, "pdqn", 0, tmp_path / "full", episodes=12, progress=False)
-    part = train(tiny, 1, "pdqn", 0, tmp_path / "part", episodes=8, progress=False)
-    part = train(tiny, 1, "pdqn", 0, part, episodes=12, resume=True, progress=False)
+@pytest.mark.parametrize("extra", [[], ["train.policy_average_rate=0.05"]], ids=["online", "averaged"])
+def test_resume_repeats_the_uninterrupted_run(tiny, tmp_path, extra):
+    cfg = with_overrides(tiny, extra)  # averaged: the checkpoint carries the moving average too
+    full = train(cfg, 1, "pdqn", 0, tmp_path / "full", episodes=12, progress=False)
+    part = train(cfg, 1, "pdqn", 0, tmp_path / "part", episodes=8, progress=False)
+    part = train(cfg, 1, "pdqn", 0, part, episodes=12, resume=True, progress=False)
     assert scalars(part) == scalars(full)
     p_full, p_part = load_policy(full), load_policy(part)
     for x, y in zip(leaves((p_full.actor_params, p_full.critic_params)), leaves((p_part.actor_params, p_part.critic_params))):
@@ -230,6 +232,51 @@ def test_keep_best_keeps_the_best_checks_policy_and_survives_resume(tiny, tmp_pa
     half = train(cfg, 1, "mpdqn", 5, tmp_path / "half", episodes=12, progress=False)
     half = train(cfg, 1, "mpdqn", 5, half, episodes=24, resume=True, progress=False)
     assert read_msgpack(half / "policy.msgpack", POLICY_FORMAT)["episode"] == int(best["episode"])
+
+
+class _RecordingAgent:
+    """An agent whose update_many also keeps the online networks after each call (as numpy arrays)."""
+
+    def __init__(self, agent, seen):
+        self._agent, self._seen = agent, seen
+
+    def __getattr__(self, name):
+        return getattr(self._agent, name)
+
+    def update_many(self, state, batch, anchor=None):
+        new, metrics = self._agent.update_many(state, batch, anchor)
+        self._seen.append([np.array(a, copy=True) for a in leaves((new.actor, new.critic))])  # the next call donates them
+        return new, metrics
+
+
+def test_policy_average_is_the_moving_average_of_the_online_networks(tiny, tmp_path, monkeypatch):
+    """train.policy_average_rate r: policy.msgpack holds the exponential moving average of the online networks,
+    from the initial ones, moved 1 - (1 - r)^K towards them after each call of K updates; training acts with
+    the online networks, so its episodes are those of a run without the average."""
+    import hybridlane.agents.policy as policy_module
+
+    seen: list = []
+    real_build = policy_module.build_agent
+    monkeypatch.setattr(policy_module, "build_agent", lambda cfg: _RecordingAgent(real_build(cfg), seen))
+    rate, k = 0.05, tiny.train.updates_per_call
+    cfg = with_overrides(tiny, [f"train.policy_average_rate={rate}", "train.keep_best=false"])  # the last average
+    run = train(cfg, 1, "mpdqn", 6, tmp_path / "avg", episodes=8, progress=False)
+    assert len(seen) > 10
+    start = real_build(cfg).init(jax.random.key(6))
+    average = [np.asarray(a, np.float32) for a in leaves((start.actor, start.critic))]
+    step = np.float32(1 - (1 - rate) ** k)
+    for nets in seen:
+        average = [step * x + (1 - step) * a for a, x in zip(average, nets)]
+    policy = load_policy(run)
+    stored = leaves((policy.actor_params, policy.critic_params))
+    for a, b in zip(stored, average):
+        np.testing.assert_allclose(a, b, rtol=0, atol=2e-6)
+    online = seen[-1]
+    assert max(float(np.abs(a - b).max()) for a, b in zip(stored, online)) > 1e-3  # not the online networks
+    monkeypatch.setattr(policy_module, "build_agent", real_build)
+    plain = train(with_overrides(tiny, ["train.keep_best=false"]), 1, "mpdqn", 6, tmp_path / "plain", episodes=8,
+                  progress=False)
+    assert [r["return"] for r in scalars(run)] == [r["return"] for r in scalars(plain)]
 
 
 def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():
@@ -716,6 +763,14 @@ def test_refine_stages_of_a_config():
     held = with_overrides(cfg, ["refine.car_following_scale=4", "reward.weights.car_following=0.5"])
     (_, h1, _), (_, h2, _) = refine_stages(held)
     assert (h1.reward.weights.car_following, h2.reward.weights.car_following) == (0.5, 2.0)
+    # the stages' exam pool and policy average: refine's when set, else train's; the training before keeps train's
+    pooled = with_overrides(cfg, ["refine.exam_candidates=64", "refine.policy_average_rate=3e-5"])
+    assert [(c.train.exam_candidates, c.train.policy_average_rate) for _, c, _ in refine_stages(pooled)] == [
+        (64, 3e-5), (64, 3e-5)]
+    assert (pooled.train.exam_candidates, pooled.train.policy_average_rate) == (8, 0.0)
+    own = with_overrides(cfg, ["train.exam_candidates=5", "train.policy_average_rate=1e-4"])
+    assert [(c.train.exam_candidates, c.train.policy_average_rate) for _, c, _ in refine_stages(own)] == [
+        (5, 1e-4), (5, 1e-4)]
     # the stages' exam size: refine.exam_episodes when set, the training before them keeps train's
     larger = with_overrides(cfg, ["train.exam_episodes=200", "refine.exam_episodes=400"])
     assert [c.train.exam_episodes for _, c, _ in refine_stages(larger)] == [400, 400]

@@ -152,6 +152,14 @@ class TrainConfig:
         doc="how many of the best checks' policies (by the check score of keep_best) the exam re-scores; kept "
             "in the run's candidates/ until the exam",
     )
+    policy_average_rate: float = param(
+        0.0, "1/update", "ours (Polyak and Juditsky 1992: averaged iterates; docs/research-log.md, session 25)",
+        lo=0.0, hi=1.0,
+        doc="the checks, keep_best, the exam's candidates and policy.msgpack judge an exponential moving average "
+            "of the online networks, moved this far towards them per gradient update, rather than the online "
+            "networks, whose success swings from check to check in a fine-tune; training acts with the online "
+            "networks either way; 0 = no average",
+    )
     exam_tolerance: int = param(
         0, "episodes", "ours (an exam cannot tell 399 of 401 from 400)", lo=0,
         doc="with criteria checks, the exam's candidates within this many successes and safe episodes of the "
@@ -349,6 +357,16 @@ class RefineConfig:
         0, "episodes", "ours (docs/research-log.md, session 10)", lo=0,
         doc="train.exam_episodes of the stages (the training before them keeps train's): a stage's exam decides "
             "between candidates that differ in a rare miss, which 200 starts may not show; 0 = train.exam_episodes",
+    )
+    exam_candidates: int = param(
+        0, "policies", "ours (docs/research-log.md, session 25)", lo=0,
+        doc="train.exam_candidates of the stages: a larger pool lets the exam see the checks whose 11 episodes "
+            "rank them low; 0 = train.exam_candidates",
+    )
+    policy_average_rate: float = param(
+        0.0, "1/update", "ours (docs/research-log.md, session 25)", lo=0.0, hi=1.0,
+        doc="train.policy_average_rate of the stages (the training before them keeps train's); "
+            "0 = train.policy_average_rate",
     )
     exam_tolerance_over: str = param(
         "stage", "", "ours (docs/research-log.md, session 9)", choices=("stage", "chain"),

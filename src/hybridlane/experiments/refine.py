@@ -26,7 +26,7 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     """The refine stages of a run's config, in order: (name, the stage's config, episodes).
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
-    ``refine.exam_episodes`` and ``refine.smoothness_temporal`` when set, the stage's reward weights (and,
+    ``refine.exam_episodes``, ``exam_candidates``, ``policy_average_rate`` and ``smoothness_temporal`` when set, the stage's reward weights (and,
     in the inverse-TTC stage, margins, R3's and R4's scales, R4's slope, the section-end charge, the training starts'
     perturbation scale and the safety filter),
     ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
@@ -41,7 +41,9 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     tolerance = max(cfg.train.exam_tolerance, r.exam_tolerance)
     base = dataclasses.replace(
         cfg, refine=RefineConfig(), train=dataclasses.replace(
-            cfg.train, exam_tolerance=tolerance, exam_episodes=r.exam_episodes or cfg.train.exam_episodes),
+            cfg.train, exam_tolerance=tolerance, exam_episodes=r.exam_episodes or cfg.train.exam_episodes,
+            exam_candidates=r.exam_candidates or cfg.train.exam_candidates,
+            policy_average_rate=r.policy_average_rate or cfg.train.policy_average_rate),
         agent=dataclasses.replace(cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0,
                                   smoothness_temporal=r.smoothness_temporal or cfg.agent.smoothness_temporal))
     comfort = dataclasses.replace(base, reward=dataclasses.replace(

@@ -27,7 +27,9 @@ With ``train.exam_episodes``, the ``train.exam_candidates`` best checks' policie
 ``candidates/``) are re-scored after the last episode on that many perturbed starts of their
 own, and the best of them becomes ``policy.msgpack`` (``exam.json`` has every score);
 ``train.exam_tolerance`` lets the smaller criterion-6 margin decide between candidates that pass
-nearly as many (``exam_winner``). With ``train.comfort_target`` (and ``inverse_ttc_target``,
+nearly as many (``exam_winner``). With ``train.policy_average_rate`` the checks, the exam and
+``policy.msgpack`` judge an exponential moving average of the online networks (Polyak-Ruppert
+averaging) while training acts with the online ones. With ``train.comfort_target`` (and ``inverse_ttc_target``,
 ``time_gap_target``) each check also adapts those terms' weights as Lagrange multipliers (``dual_update``),
 and every minibatch is priced at the current ones (``dual_rewards``). The checks and the exam are in ``experiments/checks.py``; the refine
 stages and the curriculum, the runs chained around this one, in ``experiments/refine.py``.
@@ -204,6 +206,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     import dataclasses
 
     import jax
+    import optax
 
     from hybridlane import __version__
     from hybridlane.agents.checkpoint import (
@@ -238,6 +241,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     if tc.init_policy and not resume:
         state, start_digest = _initial_networks(state, cfg, tc.init_policy)
     anchor = _anchor(cfg, state)
+    # train.policy_average_rate: the averaged networks the checks judge, (actor, critic); None = the online ones
+    # (copies: update_many donates the state's buffers)
+    average = jax.tree.map(jax.numpy.copy, (state.actor, state.critic)) if tc.policy_average_rate > 0 else None
     duals = dual_terms(cfg)  # train.comfort_target, inverse_ttc_target, time_gap_target: weights the checks adapt
     buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg), cost_dim=len(duals))
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0,
@@ -250,6 +256,12 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         start_digest = doc.get("run", {}).get("init_policy_digest")
         _check_start(cfg, start_digest, run_dir)
         state = jax.tree.map(jax.numpy.asarray, restore_tree(state, doc["train_state"], "the training state", ckpt_path))
+        if average is not None:
+            if not doc.get("average"):
+                raise UsageError(f"{ckpt_path}: no averaged networks stored (train.policy_average_rate)")
+            average = tuple(jax.tree.map(jax.numpy.asarray, restore_tree(
+                template, doc["average"][name], f"the averaged {name}", ckpt_path))
+                for template, name in ((state.actor, "actor"), (state.critic, "critic")))
         try:
             buffer.load_state_dict(doc["replay"])
         except (ValueError, KeyError) as err:
@@ -292,14 +304,22 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     k_calls = tc.updates_per_call
     ready_at = max(cfg.agent.learning_starts, cfg.agent.batch_size)
     wall0 = time.perf_counter() - (float(rows[-1]["wall_s"]) if rows else 0.0)
+    if average is not None:  # k_calls updates at rate r move the average 1 - (1 - r)^k of the way
+        polyak, average_step = jax.jit(optax.incremental_update), np.float32(1 - (1 - tc.policy_average_rate) ** k_calls)
+
+    def judged():
+        """The networks the checks, keep_best and the exam judge: the online ones or their average."""
+        return state if average is None else state._replace(actor=average[0], critic=average[1])
 
     def save() -> None:
-        payload = policy_payload(cfg, state, scenario, counters["episode"])
+        payload = policy_payload(cfg, judged(), scenario, counters["episode"])
         best_doc = None if best is None else {"successes": best["score"][0], "mean_return": best["score"][-1],
                                               "score": list(best["score"]), "episode": best["payload"]["episode"]}
         write_msgpack(ckpt_path, CHECKPOINT_FORMAT, {
             "policy": payload, "train_state": jax.device_get(_to_state_dict(state)), "replay": buffer.state_dict(),
             "counters": counters, "run": run_info, "best": best_doc,
+            "average": None if average is None else jax.device_get(
+                {"actor": _to_state_dict(average[0]), "critic": _to_state_dict(average[1])}),
             "candidates": [{"score": list(c["score"]), "episode": c["episode"]} for c in candidates],
         })
         write_msgpack(policy_path, POLICY_FORMAT, payload if best is None else best["payload"])
@@ -311,7 +331,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     def run_check(episode: int) -> dict[str, Any]:
         """The check of the current networks; keeps them as the best when ``train.keep_best`` says so."""
         nonlocal best
-        live = Policy(cfg, state.actor, state.critic, scenario, algo, episode, agent=agent)
+        live = Policy(cfg, *judged()[:2], scenario, algo, episode, agent=agent)
         checks = run_checks(live, scenario, cfg, check_starts)
         greedy = checks[0]
         score = greedy["check_score"] = check_score(checks, baseline, measures=measures)
@@ -324,7 +344,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                                                          floor, ceiling)
         payload = None
         if tc.keep_best and (best is None or score >= best["score"]):
-            payload = jax.device_get(policy_payload(cfg, state, scenario, episode))
+            payload = jax.device_get(policy_payload(cfg, judged(), scenario, episode))
             best = {"score": score, "payload": payload}
             write_msgpack(best_path, POLICY_FORMAT, payload)
         if tc.exam_episodes:
@@ -332,7 +352,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             ranked = rank_candidates(candidates + [entry], tc.exam_candidates, pinned=start_episode)
             if any(c is entry for c in ranked):
                 entry["payload"] = payload if payload is not None else jax.device_get(
-                    policy_payload(cfg, state, scenario, episode))
+                    policy_payload(cfg, judged(), scenario, episode))
                 write_msgpack(candidate_path(run_dir, episode), POLICY_FORMAT, entry["payload"])
             candidates[:] = ranked
         return greedy
@@ -417,6 +437,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                             batch = dual_rewards(batch, np.array(
                                 [(counters[f"{d[0]}_weight"] - d[2]) * scale for d in duals]))
                         state, metrics = agent.update_many(state, batch, anchor)
+                        if average is not None:
+                            average = polyak((state.actor, state.critic), average, average_step)
                         losses.append(metrics)
                         counters["update_calls"] += 1
                         counters["pending"] -= k_calls
