@@ -329,7 +329,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 path.unlink()
 
     def run_check(episode: int) -> dict[str, Any]:
-        """The check of the current networks; keeps them as the best when ``train.keep_best`` says so."""
+        """The check of the judged networks (``judged``); keeps them as the best when ``train.keep_best`` says so."""
         nonlocal best
         live = Policy(cfg, *judged()[:2], scenario, algo, episode, agent=agent)
         checks = run_checks(live, scenario, cfg, check_starts)
