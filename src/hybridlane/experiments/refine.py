@@ -26,7 +26,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     """The refine stages of a run's config, in order: (name, the stage's config, episodes).
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
-    ``refine.exam_episodes``, ``exam_candidates``, ``policy_average_rate`` and ``smoothness_temporal`` when set, the stage's reward weights (and,
+    ``refine.exam_episodes``, ``exam_candidates``, ``policy_average_rate`` and ``smoothness_temporal`` when
+    set, the stage's reward weights (and,
     in the inverse-TTC stage, margins, R3's and R4's scales, R4's slope, the section-end charge, the training starts'
     perturbation scale and the safety filter),
     ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;

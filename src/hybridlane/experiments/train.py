@@ -331,7 +331,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     def run_check(episode: int) -> dict[str, Any]:
         """The check of the judged networks (``judged``); keeps them as the best when ``train.keep_best`` says so."""
         nonlocal best
-        live = Policy(cfg, *judged()[:2], scenario, algo, episode, agent=agent)
+        nets = judged()
+        live = Policy(cfg, nets.actor, nets.critic, scenario, algo, episode, agent=agent)
         checks = run_checks(live, scenario, cfg, check_starts)
         greedy = checks[0]
         score = greedy["check_score"] = check_score(checks, baseline, measures=measures)
@@ -344,7 +345,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                                                          floor, ceiling)
         payload = None
         if tc.keep_best and (best is None or score >= best["score"]):
-            payload = jax.device_get(policy_payload(cfg, judged(), scenario, episode))
+            payload = jax.device_get(policy_payload(cfg, nets, scenario, episode))
             best = {"score": score, "payload": payload}
             write_msgpack(best_path, POLICY_FORMAT, payload)
         if tc.exam_episodes:
@@ -352,7 +353,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             ranked = rank_candidates(candidates + [entry], tc.exam_candidates, pinned=start_episode)
             if any(c is entry for c in ranked):
                 entry["payload"] = payload if payload is not None else jax.device_get(
-                    policy_payload(cfg, judged(), scenario, episode))
+                    policy_payload(cfg, nets, scenario, episode))
                 write_msgpack(candidate_path(run_dir, episode), POLICY_FORMAT, entry["payload"])
             candidates[:] = ranked
         return greedy
