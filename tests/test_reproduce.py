@@ -234,3 +234,11 @@ def test_sigterm_stops_the_training_workers_as_ctrl_c_does():
     finally:
         signal.signal(signal.SIGINT, before)
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # the handler is gone after the block
+
+
+def test_the_stages_note_names_what_each_exam_kept():
+    from hybridlane.experiments.reproduce import _kept_name
+
+    assert _kept_name({"episode": 0}) == "the start"
+    assert _kept_name({"episode": 256}) == "episode 256"
+    assert _kept_name({"episode": -1, "average_of": [252, 276]}) == "the mean of the checks from episode 252"

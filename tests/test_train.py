@@ -62,9 +62,14 @@ def test_run_directory_and_determinism(tiny, tmp_path):
     assert scalars(c)[0]["return"] != rows[0]["return"] or scalars(c)[3]["critic_loss"] != rows[3]["critic_loss"]
 
 
-@pytest.mark.parametrize("extra", [[], ["train.policy_average_rate=0.05"]], ids=["online", "averaged"])
+EXAM_OF_THE_MEAN = ["train.check_episodes=2", "train.check_success=lanes", "train.exam_episodes=2",
+                    "train.exam_average_from=0.3"]  # the mean of the checks from episode 4 on, in 8 or 12 episodes
+
+
+@pytest.mark.parametrize("extra", [[], ["train.policy_average_rate=0.05"], EXAM_OF_THE_MEAN],
+                         ids=["online", "averaged", "exam-of-the-mean"])
 def test_resume_repeats_the_uninterrupted_run(tiny, tmp_path, extra):
-    cfg = with_overrides(tiny, extra)  # averaged: the checkpoint carries the moving average too
+    cfg = with_overrides(tiny, extra)  # averaged, exam of the mean: the checkpoint carries the average or the sum
     full = train(cfg, 1, "pdqn", 0, tmp_path / "full", episodes=12, progress=False)
     part = train(cfg, 1, "pdqn", 0, tmp_path / "part", episodes=8, progress=False)
     part = train(cfg, 1, "pdqn", 0, part, episodes=12, resume=True, progress=False)
@@ -75,6 +80,11 @@ def test_resume_repeats_the_uninterrupted_run(tiny, tmp_path, extra):
     obs = np.random.default_rng(0).normal(size=(6, 24)).astype(np.float32)
     for x, y in zip(p_full.act_batch(obs), p_part.act_batch(obs)):
         np.testing.assert_array_equal(x, y)
+    if extra == EXAM_OF_THE_MEAN:  # the mean's sum went through the checkpoint
+        assert json_load(part / EXAM_NAME)["candidates"][-1]["average_of"] == [4, 8, 12]
+        m_full, m_part = (load_policy(r / "candidates" / "average.msgpack") for r in (full, part))
+        for x, y in zip(leaves(m_full.actor_params), leaves(m_part.actor_params)):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_ctrl_c_checkpoints_and_resumes(tiny, tmp_path, monkeypatch):
@@ -277,6 +287,47 @@ def test_policy_average_is_the_moving_average_of_the_online_networks(tiny, tmp_p
     plain = train(with_overrides(tiny, ["train.keep_best=false"]), 1, "mpdqn", 6, tmp_path / "plain", episodes=8,
                   progress=False)
     assert [r["return"] for r in scalars(run)] == [r["return"] for r in scalars(plain)]
+
+
+def test_exam_average_is_the_mean_of_the_later_checks(tiny, tmp_path, monkeypatch):
+    """train.exam_average_from f: the exam also scores the mean of the networks of every check from f times
+    the run's episodes on (candidates/average.msgpack, episode -1 in exam.json), which can win; the training
+    and the other candidates' exam scores are those of a run without it."""
+    from hybridlane.agents.checkpoint import POLICY_FORMAT, read_msgpack
+    from hybridlane.experiments.checks import AVERAGE_EPISODE
+
+    base = with_overrides(tiny, ["train.keep_best=false", "train.check_episodes=2", "train.check_success=lanes",
+                                 "train.exam_episodes=3", "train.exam_candidates=10"])  # every check a candidate
+    plain = train(base, 1, "mpdqn", 7, tmp_path / "plain", episodes=24, progress=False)
+    picks = []
+
+    def last(results, tolerance=0, floor=0):  # the exam picks the mean, wherever it ranks
+        picks.append([r["episode"] for r in results])
+        return len(results) - 1
+
+    monkeypatch.setattr(train_module, "exam_winner", last)
+    run = train(with_overrides(base, ["train.exam_average_from=0.5"]), 1, "mpdqn", 7, tmp_path / "mean", episodes=24,
+                progress=False)
+    assert scalars(run) == scalars(plain)
+    exam, exam_plain = json_load(run / EXAM_NAME), json_load(plain / EXAM_NAME)
+    assert exam["candidates"][:-1] == exam_plain["candidates"]
+    mean = exam["candidates"][-1]
+    assert picks[0][-1] == mean["episode"] == exam["policy_episode"] == AVERAGE_EPISODE
+    assert mean["average_of"] == [12, 16, 20, 24]  # checks every 4 episodes, from 0.5 x 24 on
+    members = [read_msgpack(run / "candidates" / f"check-{e:06d}.msgpack", POLICY_FORMAT) for e in mean["average_of"]]
+    stored = read_msgpack(run / "candidates" / "average.msgpack", POLICY_FORMAT)
+    for name in ("actor", "critic"):
+        expected = [np.mean([np.asarray(x, np.float64) for x in group], axis=0)
+                    for group in zip(*(leaves(m[name]) for m in members))]
+        for got, want in zip(leaves(stored[name]), expected):
+            assert got.dtype == np.float32
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+        assert max(float(np.abs(a - b).max()) for a, b in zip(leaves(stored[name]), leaves(members[-1][name]))) > 1e-4
+    policy = read_msgpack(run / "policy.msgpack", POLICY_FORMAT)
+    assert policy["episode"] == AVERAGE_EPISODE
+    for a, b in zip(leaves(policy["actor"]), leaves(stored["actor"])):
+        np.testing.assert_array_equal(a, b)
+    assert load_policy(run).episode == AVERAGE_EPISODE
 
 
 def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():
@@ -764,13 +815,17 @@ def test_refine_stages_of_a_config():
     (_, h1, _), (_, h2, _) = refine_stages(held)
     assert (h1.reward.weights.car_following, h2.reward.weights.car_following) == (0.5, 2.0)
     # the stages' exam pool and policy average: refine's when set, else train's; the training before keeps train's
-    pooled = with_overrides(cfg, ["refine.exam_candidates=64", "refine.policy_average_rate=3e-5"])
-    assert [(c.train.exam_candidates, c.train.policy_average_rate) for _, c, _ in refine_stages(pooled)] == [
-        (64, 3e-5), (64, 3e-5)]
-    assert (pooled.train.exam_candidates, pooled.train.policy_average_rate) == (8, 0.0)
-    own = with_overrides(cfg, ["train.exam_candidates=5", "train.policy_average_rate=1e-4"])
-    assert [(c.train.exam_candidates, c.train.policy_average_rate) for _, c, _ in refine_stages(own)] == [
-        (5, 1e-4), (5, 1e-4)]
+    pooled = with_overrides(cfg, ["refine.exam_candidates=64", "refine.policy_average_rate=3e-5",
+                                  "refine.exam_average_from=0.25"])
+    pools = [(c.train.exam_candidates, c.train.policy_average_rate, c.train.exam_average_from)
+             for _, c, _ in refine_stages(pooled)]
+    assert pools == [(64, 3e-5, 0.25), (64, 3e-5, 0.25)]
+    assert (pooled.train.exam_candidates, pooled.train.policy_average_rate, pooled.train.exam_average_from) == (
+        8, 0.0, 0.0)
+    own = with_overrides(cfg, ["train.exam_candidates=5", "train.policy_average_rate=1e-4",
+                               "train.exam_average_from=0.5"])
+    assert [(c.train.exam_candidates, c.train.policy_average_rate, c.train.exam_average_from)
+            for _, c, _ in refine_stages(own)] == [(5, 1e-4, 0.5), (5, 1e-4, 0.5)]
     # the stages' exam size: refine.exam_episodes when set, the training before them keeps train's
     larger = with_overrides(cfg, ["train.exam_episodes=200", "refine.exam_episodes=400"])
     assert [c.train.exam_episodes for _, c, _ in refine_stages(larger)] == [400, 400]

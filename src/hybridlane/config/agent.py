@@ -152,6 +152,13 @@ class TrainConfig:
         doc="how many of the best checks' policies (by the check score of keep_best) the exam re-scores; kept "
             "in the run's candidates/ until the exam",
     )
+    exam_average_from: float = param(
+        0.0, "", "ours (SWA, Izmailov et al. 2018: an average along one run; docs/research-log.md, session 26)",
+        lo=0.0, hi=1.0, hi_open=True,
+        doc="with the exam, one more candidate: the mean of the networks of every check from this fraction of "
+            "the run's episodes on (the start's check excluded), whose members may each pass fewer starts than "
+            "their mean; kept as candidates/average.msgpack, episode -1 in exam.json; 0 = none",
+    )
     policy_average_rate: float = param(
         0.0, "1/update", "ours (Polyak and Juditsky 1992: averaged iterates; docs/research-log.md, session 25)",
         lo=0.0, hi=1.0,
@@ -362,6 +369,11 @@ class RefineConfig:
         0, "policies", "ours (docs/research-log.md, session 25)", lo=0,
         doc="train.exam_candidates of the stages: a larger pool lets the exam see the checks whose 11 episodes "
             "rank them low; 0 = train.exam_candidates",
+    )
+    exam_average_from: float = param(
+        0.0, "", "ours (docs/research-log.md, session 26)", lo=0.0, hi=1.0, hi_open=True,
+        doc="train.exam_average_from of the stages (the training before them keeps train's); "
+            "0 = train.exam_average_from",
     )
     policy_average_rate: float = param(
         0.0, "1/update", "ours (docs/research-log.md, session 25)", lo=0.0, hi=1.0,

@@ -178,6 +178,7 @@ EXAM_NAME = "exam.json"
 
 
 CANDIDATES_DIR = "candidates"
+AVERAGE_EPISODE = -1  # train.exam_average_from: the exam's entry for the mean of the checks' networks
 
 
 def exam_seed(seed: int, j: int) -> int:
@@ -220,6 +221,11 @@ def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 
 def candidate_path(run_dir: str | Path, episode: int) -> Path:
     """Where ``train.exam_episodes`` keeps the policy of the check after ``episode`` episodes."""
     return Path(run_dir) / CANDIDATES_DIR / f"check-{episode:06d}.msgpack"
+
+
+def average_candidate_path(run_dir: str | Path) -> Path:
+    """Where ``train.exam_average_from`` keeps the mean of the checks' networks for the exam."""
+    return Path(run_dir) / CANDIDATES_DIR / "average.msgpack"
 
 
 def run_checks(controller, scenario: int, cfg: Config, starts: tuple[list[int], list[bool]]) -> list[dict]:

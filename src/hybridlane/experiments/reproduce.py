@@ -237,6 +237,16 @@ def _episodes_note(out: Path, plan: Plan) -> str:
     return "\n".join(lines)
 
 
+def _kept_name(kept: dict) -> str:
+    """An exam winner in words: the stage's start, a check's episode or the checks' mean."""
+    from hybridlane.experiments.checks import AVERAGE_EPISODE
+
+    if kept["episode"] == AVERAGE_EPISODE:
+        episodes = kept.get("average_of") or [0]
+        return f"the mean of the checks from episode {episodes[0]}"
+    return "the start" if kept["episode"] == 0 else f"episode {kept['episode']}"
+
+
 def _stages_note(out: Path, plan: Plan) -> list[str]:
     """A table of what each run's refine stages kept, from their exam.json: the check's episode, its exam
     successes and its C and max ITTC against MOBIL+IDM's on the exam's starts (none without stages or exams)."""
@@ -260,7 +270,7 @@ def _stages_note(out: Path, plan: Plan) -> list[str]:
                             continue
                         rows.append(
                             f"| s{scenario} {display_name(label(algo, preset_name))} seed {seed} | {name} | "
-                            + ("the start" if kept["episode"] == 0 else f"episode {kept['episode']}")
+                            + _kept_name(kept)
                             + f" | {kept['exam_successes']}/{exam['exam_episodes']} | "
                             f"{_fmt3(kept.get('exam_comfort'))} ({_fmt3(base.get('comfort'))}) | "
                             f"{_fmt3(kept.get('exam_max_inverse_ttc'))} ({_fmt3(base.get('max_inverse_ttc'))}) |")

@@ -27,7 +27,8 @@ With ``train.exam_episodes``, the ``train.exam_candidates`` best checks' policie
 ``candidates/``) are re-scored after the last episode on that many perturbed starts of their
 own, and the best of them becomes ``policy.msgpack`` (``exam.json`` has every score);
 ``train.exam_tolerance`` lets the smaller criterion-6 margin decide between candidates that pass
-nearly as many (``exam_winner``). With ``train.policy_average_rate`` the checks, the exam and
+nearly as many (``exam_winner``); ``train.exam_average_from`` adds the mean of the later checks' networks
+to the exam's candidates (stochastic weight averaging). With ``train.policy_average_rate`` the checks, the exam and
 ``policy.msgpack`` judge an exponential moving average of the online networks (Polyak-Ruppert
 averaging) while training acts with the online ones. With ``train.comfort_target`` (and ``inverse_ttc_target``,
 ``time_gap_target``) each check also adapts those terms' weights as Lagrange multipliers (``dual_update``),
@@ -56,8 +57,8 @@ from hybridlane.config import Config, ConfigError, load_config, to_flat_dict, to
 from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
 from hybridlane.experiments.checks import (
-    CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, candidate_path, check_baseline, check_means, check_score, check_seed,
-    env_seed, exam_seed, exam_winner, rank_candidates, run_checks,
+    AVERAGE_EPISODE, CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, average_candidate_path, candidate_path, check_baseline,
+    check_means, check_score, check_seed, env_seed, exam_seed, exam_winner, rank_candidates, run_checks,
 )
 from hybridlane.sim.observation import observation_size
 
@@ -244,6 +245,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     # train.policy_average_rate: the averaged networks the checks judge, (actor, critic); None = the online ones
     # (copies: update_many donates the state's buffers)
     average = jax.tree.map(jax.numpy.copy, (state.actor, state.critic)) if tc.policy_average_rate > 0 else None
+    # train.exam_average_from: the sum (float64) of the judged networks of every check from average_first on
+    average_first = (max(1, math.ceil(tc.exam_average_from * total_episodes))
+                     if tc.exam_average_from > 0 and tc.exam_episodes else None)
+    check_sum: dict[str, Any] = {"episodes": [], "actor": None, "critic": None}
     duals = dual_terms(cfg)  # train.comfort_target, inverse_ttc_target, time_gap_target: weights the checks adapt
     buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg), cost_dim=len(duals))
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0,
@@ -272,6 +277,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             stored = doc["best"]
             score = _score_from_doc(stored.get("score", [stored["successes"], stored["mean_return"]]))
             best = {"score": score, "payload": read_msgpack(best_path, POLICY_FORMAT)}
+        if average_first is not None and doc.get("check_average"):
+            stored = doc["check_average"]
+            check_sum = {"episodes": [int(x) for x in _as_list(stored["episodes"])],
+                         "actor": stored["actor"], "critic": stored["critic"]}
         for entry in _as_list(doc.get("candidates")):
             episode = int(entry["episode"])
             candidates.append({"score": _score_from_doc(entry["score"]), "episode": episode,
@@ -321,6 +330,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             "average": None if average is None else jax.device_get(
                 {"actor": _to_state_dict(average[0]), "critic": _to_state_dict(average[1])}),
             "candidates": [{"score": list(c["score"]), "episode": c["episode"]} for c in candidates],
+            "check_average": check_sum if check_sum["episodes"] else None,
         })
         write_msgpack(policy_path, POLICY_FORMAT, payload if best is None else best["payload"])
         kept = {candidate_path(run_dir, c["episode"]) for c in candidates}
@@ -344,6 +354,12 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 counters[f"{term}_weight"] = dual_update(counters[f"{term}_weight"], *measure, target, tc.dual_rate,
                                                          floor, ceiling)
         payload = None
+        if average_first is not None and episode >= average_first:
+            nets64 = jax.device_get(policy_payload(cfg, nets, scenario, episode))
+            for name in ("actor", "critic"):
+                tree = jax.tree.map(lambda a: np.asarray(a, np.float64), nets64[name])
+                check_sum[name] = tree if check_sum[name] is None else jax.tree.map(np.add, check_sum[name], tree)
+            check_sum["episodes"].append(episode)
         if tc.keep_best and (best is None or score >= best["score"]):
             payload = jax.device_get(policy_payload(cfg, nets, scenario, episode))
             best = {"score": score, "payload": payload}
@@ -358,19 +374,35 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             candidates[:] = ranked
         return greedy
 
+    def exam_policy(c: dict[str, Any]) -> Policy:
+        """A candidate's policy, restored from its payload into the agent's structures."""
+        path = (average_candidate_path(run_dir) if c["episode"] == AVERAGE_EPISODE
+                else candidate_path(run_dir, c["episode"]))
+        return Policy(cfg, restore_tree(state.actor, c["payload"]["actor"], "a candidate's actor", path),
+                      restore_tree(state.critic, c["payload"]["critic"], "a candidate's critic", path),
+                      scenario, algo, c["episode"], agent=agent)
+
     def run_exam() -> None:
         """``train.exam_episodes``: re-score the candidates on the exam's starts; the best is the run's policy."""
         exam_baseline = check_baseline(scenario, cfg, *exam_starts) if tc.check_success == "criteria" else None
+        pool = list(candidates)
+        if check_sum["episodes"]:  # train.exam_average_from: the checks' mean, with a check score of its own
+            n = len(check_sum["episodes"])
+            payload = {**candidates[0]["payload"], "episode": AVERAGE_EPISODE, **{
+                name: jax.tree.map(lambda a: (a / n).astype(np.float32), check_sum[name])
+                for name in ("actor", "critic")}}
+            write_msgpack(average_candidate_path(run_dir), POLICY_FORMAT, payload)
+            entry = {"episode": AVERAGE_EPISODE, "payload": payload}
+            entry["score"] = check_score(run_checks(exam_policy(entry), scenario, cfg, check_starts), baseline,
+                                         measures=measures)
+            pool.append(entry)
         results = []
-        exam_bar = _progress(progress, len(candidates), 0, unit="policy", desc="exam")
-        for c in candidates:
-            path = candidate_path(run_dir, c["episode"])
-            live = Policy(cfg, restore_tree(state.actor, c["payload"]["actor"], "a candidate's actor", path),
-                          restore_tree(state.critic, c["payload"]["critic"], "a candidate's critic", path),
-                          scenario, algo, c["episode"], agent=agent)
-            checks = run_checks(live, scenario, cfg, exam_starts)
+        exam_bar = _progress(progress, len(pool), 0, unit="policy", desc="exam")
+        for c in pool:
+            checks = run_checks(exam_policy(c), scenario, cfg, exam_starts)
             results.append({
                 "episode": c["episode"], "check_score": list(c["score"]),
+                **({"average_of": check_sum["episodes"]} if c["episode"] == AVERAGE_EPISODE else {}),
                 "exam_score": list(check_score(checks, exam_baseline, measures=measures)),
                 "exam_successes": sum(bool(x["success"]) for x in checks),
                 **({f"exam_{name}": mean for name, mean in check_means(checks, exam_baseline).items()}
@@ -381,7 +413,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         if exam_bar is not None:
             exam_bar.close()
         winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor)  # lanes checks have no floor or tolerance
-        write_msgpack(policy_path, POLICY_FORMAT, candidates[winner]["payload"])
+        write_msgpack(policy_path, POLICY_FORMAT, pool[winner]["payload"])
         doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes,
                "exam_tolerance": tc.exam_tolerance, "exam_floor": tc.exam_floor, "seeds": exam_starts[0],
                "baseline": exam_baseline, "policy_episode": results[winner]["episode"], "candidates": results}
