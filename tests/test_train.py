@@ -66,8 +66,9 @@ EXAM_OF_THE_MEAN = ["train.check_episodes=2", "train.check_success=lanes", "trai
                     "train.exam_average_from=0.3"]  # the mean of the checks from episode 4 on, in 8 or 12 episodes
 
 
-@pytest.mark.parametrize("extra", [[], ["train.policy_average_rate=0.05"], EXAM_OF_THE_MEAN],
-                         ids=["online", "averaged", "exam-of-the-mean"])
+@pytest.mark.parametrize("extra", [[], ["train.policy_average_rate=0.05"], EXAM_OF_THE_MEAN,
+                                   ["train.failed_start_share=0.5"]],
+                         ids=["online", "averaged", "exam-of-the-mean", "failed-starts"])
 def test_resume_repeats_the_uninterrupted_run(tiny, tmp_path, extra):
     cfg = with_overrides(tiny, extra)  # averaged, exam of the mean: the checkpoint carries the average or the sum
     full = train(cfg, 1, "pdqn", 0, tmp_path / "full", episodes=12, progress=False)
@@ -328,6 +329,61 @@ def test_exam_average_is_the_mean_of_the_later_checks(tiny, tmp_path, monkeypatc
     for a, b in zip(leaves(policy["actor"]), leaves(stored["actor"])):
         np.testing.assert_array_equal(a, b)
     assert load_policy(run).episode == AVERAGE_EPISODE
+
+
+def test_ends_centred_reads_criterion_2s_end_from_the_last_observation(tiny):
+    from hybridlane.experiments.train import ends_centred
+
+    last = np.zeros((4, 24), np.float32)
+    last[:, 22] = [0.1, 0.29, 0.31, 0.1]  # dp_c (m): within train.success_offset = 0.3, just in, just past it
+    last[3, 23] = 1.0  # dn_0: one lane off the ideal lane
+    assert ends_centred(last, tiny).tolist() == [True, True, False, False]
+    scaled = with_overrides(tiny, ["observation.normalize=true"])  # dp_c divided by the road's width
+    assert ends_centred(last / np.float32(2 * tiny.road.lane_width), scaled)[:3].tolist() == [True, True, False]
+
+
+def test_the_pool_of_failed_starts():
+    from hybridlane.experiments.train import add_failed_starts, draw_failed_starts
+
+    rng = np.random.default_rng(0)
+    # round(0.5 x 3) = 2 of the 3 active slots (the last ones; slot 3 is idle) take two of the pool's starts
+    starts, replayed, pool = draw_failed_starts([7, 8, 9], [100, 101, 102, 103], 3, 0.5, rng)
+    assert replayed.tolist() == [False, True, True, False] and starts[0] == 100 and starts[3] == 103
+    assert sorted(starts[1:3] + pool) == [7, 8, 9] and len(pool) == 1  # the drawn leave the pool
+    assert draw_failed_starts([7], [100, 101], 2, 1.0, rng)[:1] == ([100, 7],)  # no more than the pool holds
+    assert draw_failed_starts([], [100, 101], 2, 1.0, rng)[0] == [100, 101]
+    # failures join latest last, once each, and the pool keeps the latest `size`
+    assert add_failed_starts([7, 8], [8, 5, 6], np.array([True, False, True]), 3) == [7, 8, 6]
+    assert add_failed_starts([7, 8, 9], [7, 4], np.array([True, True]), 3) == [9, 7, 4]
+
+
+def test_failed_starts_are_replayed(tiny, tmp_path):
+    """train.failed_start_share: from the second round on, that share of a round's episodes starts from the
+    start of an earlier training episode that failed (and is the latest failure of that start), drawn
+    without replacement; the other episodes take the training stream's fresh starts."""
+    from hybridlane.experiments.checks import env_seed
+
+    cfg = with_overrides(tiny, ["train.failed_start_share=0.5", "train.failed_start_pool=3"])
+    rows = scalars(train(cfg, 1, "mpdqn", 2, tmp_path / "r", episodes=24, progress=False))
+    assert [r["replayed_start"] for r in rows[:4]] == ["0"] * 4
+    pool: list[int] = []
+    replays = 0
+    for round0 in range(0, 24, 4):
+        batch = rows[round0:round0 + 4]
+        picked = [int(r["start_seed"]) for r in batch if r["replayed_start"] == "1"]
+        assert len(picked) == min(len(pool), 2) and len(set(picked)) == len(picked) and set(picked) <= set(pool)
+        assert [int(r["start_seed"]) for r in batch if r["replayed_start"] == "0"] == [
+            env_seed(2, round0 + i) for i in range(4 - len(picked))]
+        replays += len(picked)
+        pool = [x for x in pool if x not in picked]
+        for r in batch:
+            if r["start_failed"] == "1":
+                pool = [x for x in pool if x != int(r["start_seed"])] + [int(r["start_seed"])]
+            if r["collision"] == "1" or r["boundary_exit"] == "1":
+                assert r["start_failed"] == "1"
+        pool = pool[-3:]
+    assert replays > 0
+    assert rows == scalars(train(cfg, 1, "mpdqn", 2, tmp_path / "again", episodes=24, progress=False))
 
 
 def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():

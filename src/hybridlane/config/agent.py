@@ -127,6 +127,18 @@ class TrainConfig:
             "starts than the evaluation's for a policy that must hold on all of them; the checks, the exam and "
             "the evaluation keep traffic's",
     )
+    failed_start_share: float = param(
+        0.0, "", "ours (as prioritized level replay, Jiang et al. 2021; docs/research-log.md, session 26)",
+        lo=0.0, hi=1.0,
+        doc="this share of each round's training episodes starts again from the starts of earlier training "
+            "episodes that ended outside criteria 1-2 (a collision, a road exit, or an end outside the ideal "
+            "lane's centre +- success_offset), drawn from the failed_start_pool latest; a start replayed leaves "
+            "the pool unless it fails again: the rare starts the evaluation's all-episode criteria miss on get "
+            "more of the training; 0 = none",
+    )
+    failed_start_pool: int = param(
+        64, "starts", "ours", lo=1, doc="how many of the latest failed training starts failed_start_share draws from",
+    )
     eval_every: int = param(
         25, "episodes", "ours", lo=1, doc="a greedy unperturbed episode (the success check) after this many episodes",
     )

@@ -60,7 +60,7 @@ from hybridlane.experiments.checks import (
     AVERAGE_EPISODE, CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, average_candidate_path, candidate_path, check_baseline,
     check_means, check_score, check_seed, env_seed, exam_seed, exam_winner, rank_candidates, run_checks,
 )
-from hybridlane.sim.observation import observation_size
+from hybridlane.sim.observation import OBSERVATION_NAMES, OBSERVATION_SIZE, normalisation_scale, observation_size
 
 HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 
@@ -116,6 +116,36 @@ def epsilon_at(cfg: Config, episode: int) -> float:
 # Criteria 6 and 5 as constraints (train.comfort_target, ...; config.agent.CONSTRAINED_TERMS): the checks
 # measure each (dual_measure) and adapt its term's weight (dual_update), a Lagrangian relaxation as in RCPO.
 DUAL_STEP_RATIO = 2.0  # a check's measure over its target counts at most this far from 1 (either way)
+
+
+def ends_centred(last_obs: np.ndarray, cfg: Config) -> np.ndarray:
+    """Per row of episodes' last observations: in the ideal lane (dn_0 = 0) within train.success_offset of its
+    centre (dp_c, Eq. 8), as criterion 2 ends; the observation's scale undone when it is normalised."""
+    dp_c, dn_0 = OBSERVATION_NAMES.index("dp_c"), OBSERVATION_NAMES.index("dn_0")
+    scale = normalisation_scale(cfg) if cfg.observation.normalize else np.ones(OBSERVATION_SIZE)
+    return (np.abs(last_obs[:, dn_0] * scale[dn_0]) < 0.5) & (last_obs[:, dp_c] * scale[dp_c] <= cfg.train.success_offset)
+
+
+def draw_failed_starts(pool: list[int], fresh: list[int], n_active: int, share: float,
+                       rng: np.random.Generator) -> tuple[list[int], np.ndarray, list[int]]:
+    """train.failed_start_share: the round's starts (env seeds), whether each is a replay, and the pool after.
+    The last round(share x n_active) active slots (at most the pool's size) take starts drawn from ``pool``
+    without replacement; the drawn leave the pool (``add_failed_starts`` puts them back if they fail again)."""
+    starts, replayed = list(fresh), np.zeros(len(fresh), bool)
+    n = min(len(pool), int(round(share * n_active)))
+    if not n:
+        return starts, replayed, list(pool)
+    picks = sorted(rng.choice(len(pool), n, replace=False).tolist())
+    for slot, j in zip(range(n_active - n, n_active), picks):
+        starts[slot], replayed[slot] = pool[j], True
+    return starts, replayed, [x for j, x in enumerate(pool) if j not in picks]
+
+
+def add_failed_starts(pool: list[int], starts: list[int], failed: np.ndarray, size: int) -> list[int]:
+    """The pool with the failed ``starts`` added, each once and latest last, cut to the latest ``size``."""
+    for start in (s for s, f in zip(starts, failed) if f):
+        pool = [x for x in pool if x != start] + [start]
+    return pool[-size:]
 
 
 def dual_terms(cfg: Config) -> list[tuple[str, float, float, float]]:
@@ -249,6 +279,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     average_first = (max(1, math.ceil(tc.exam_average_from * total_episodes))
                      if tc.exam_average_from > 0 and tc.exam_episodes else None)
     check_sum: dict[str, Any] = {"episodes": [], "actor": None, "critic": None}
+    failed_starts: list[int] = []  # train.failed_start_share: the env seeds of failed training starts, latest last
     duals = dual_terms(cfg)  # train.comfort_target, inverse_ttc_target, time_gap_target: weights the checks adapt
     buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg), cost_dim=len(duals))
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0,
@@ -277,6 +308,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             stored = doc["best"]
             score = _score_from_doc(stored.get("score", [stored["successes"], stored["mean_return"]]))
             best = {"score": score, "payload": read_msgpack(best_path, POLICY_FORMAT)}
+        failed_starts = [int(x) for x in _as_list(doc.get("failed_starts"))]
         if average_first is not None and doc.get("check_average"):
             stored = doc["check_average"]
             check_sum = {"episodes": [int(x) for x in _as_list(stored["episodes"])],
@@ -331,6 +363,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 {"actor": _to_state_dict(average[0]), "critic": _to_state_dict(average[1])}),
             "candidates": [{"score": list(c["score"]), "episode": c["episode"]} for c in candidates],
             "check_average": check_sum if check_sum["episodes"] else None,
+            "failed_starts": failed_starts,
         })
         write_msgpack(policy_path, POLICY_FORMAT, payload if best is None else best["payload"])
         kept = {candidate_path(run_dir, c["episode"]) for c in candidates}
@@ -430,7 +463,11 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             n_active = min(e, total_episodes - ep0)
             eps = epsilon_at(cfg, ep0)
             options = {"perturb": True} if tc.perturb_starts else None  # None: traffic.perturb_on_reset decides
-            obs, _ = env.reset(seed=[env_seed(seed, ep0 + i) for i in range(e)], options=options)
+            starts, replayed, failed_starts = draw_failed_starts(
+                failed_starts, [env_seed(seed, ep0 + i) for i in range(e)], n_active, tc.failed_start_share,
+                np.random.default_rng([seed, 3, ep0]))
+            obs, _ = env.reset(seed=starts, options=options)
+            end_obs = np.zeros_like(obs)
             alive = np.arange(e) < n_active
             ret = np.zeros(e)
             terms = np.zeros((e, len(TERM_NAMES)))
@@ -459,6 +496,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 length += alive
                 for name, arr in flags.items():
                     arr |= alive & info[name]
+                ended = alive & (terminated | truncated)
+                end_obs[ended] = final[ended]
                 alive = alive & ~(terminated | truncated)
                 obs = obs_next
                 if len(buffer) >= ready_at:
@@ -476,6 +515,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                         counters["update_calls"] += 1
                         counters["pending"] -= k_calls
             counters["episode"] = ep0 + n_active
+            if tc.failed_start_share > 0:
+                failed = flags["collision"] | flags["boundary_exit"] | ~ends_centred(end_obs, cfg)
+                failed_starts = add_failed_starts(failed_starts, starts[:n_active], failed[:n_active],
+                                                  tc.failed_start_pool)
             round_s = time.perf_counter() - t_round
             updates = counters["update_calls"] * k_calls
             loss = {key: float(np.mean([float(m[key]) for m in losses])) if losses else math.nan
@@ -495,6 +538,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     "epsilon": eps, **loss, "updates": updates, "transitions": counters["transitions"],
                     "updates_per_s": (updates - updates_before) / round_s, "wall_s": wall,
                     **{f"{d[0]}_weight": counters[f"{d[0]}_weight"] for d in duals},
+                    **({"start_seed": starts[i], "replayed_start": int(replayed[i]), "start_failed": int(failed[i])}
+                       if tc.failed_start_share > 0 else {}),
                     **_greedy_columns(greedy if i == n_active - 1 else None),
                 }
                 writer.add(row)
