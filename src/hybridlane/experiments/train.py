@@ -123,7 +123,8 @@ def ends_centred(last_obs: np.ndarray, cfg: Config) -> np.ndarray:
     centre (dp_c, Eq. 8), as criterion 2 ends; the observation's scale undone when it is normalised."""
     dp_c, dn_0 = OBSERVATION_NAMES.index("dp_c"), OBSERVATION_NAMES.index("dn_0")
     scale = normalisation_scale(cfg) if cfg.observation.normalize else np.ones(OBSERVATION_SIZE)
-    return (np.abs(last_obs[:, dn_0] * scale[dn_0]) < 0.5) & (last_obs[:, dp_c] * scale[dp_c] <= cfg.train.success_offset)
+    in_ideal_lane = np.abs(last_obs[:, dn_0] * scale[dn_0]) < 0.5  # dn_0 counts whole lanes: 0 or +-1
+    return in_ideal_lane & (last_obs[:, dp_c] * scale[dp_c] <= cfg.train.success_offset)
 
 
 def draw_failed_starts(pool: list[int], fresh: list[int], n_active: int, share: float,
