@@ -103,14 +103,14 @@ def _format_range(meta: dict[str, Any]) -> str:
     choices = meta.get("choices")
     if choices is not None:
         return ", ".join(_format_value(c) for c in choices)
-    lo, hi, lo_open = meta.get("lo"), meta.get("hi"), meta.get("lo_open")
+    lo, hi, lo_open, hi_open = meta.get("lo"), meta.get("hi"), meta.get("lo_open"), meta.get("hi_open")
     if lo is None and hi is None:
         return ""
     if lo is not None and hi is not None:
-        return f"{lo:g} {'<' if lo_open else '<='} v <= {hi:g}"
+        return f"{lo:g} {'<' if lo_open else '<='} v {'<' if hi_open else '<='} {hi:g}"
     if lo is not None:
         return f"{'>' if lo_open else '>='} {lo:g}"
-    return f"<= {hi:g}"
+    return f"{'<' if hi_open else '<='} {hi:g}"
 
 
 def _type_name(annotation: Any) -> str:
