@@ -65,6 +65,8 @@ def test_ranges_and_choices(gen):
     assert gen._format_range({"lo": 0.0, "lo_open": True}) == "> 0"
     assert gen._format_range({"lo": 0.0, "hi": 1.0}) == "0 <= v <= 1"
     assert gen._format_range({"hi": 0.0}) == "<= 0"
+    assert gen._format_range({"hi": 0.0, "hi_open": True}) == "< 0"  # reward.bound
+    assert gen._format_range({"lo": 0.0, "hi": 1.0, "hi_open": True}) == "0 <= v < 1"
     assert gen._format_range({"choices": ("sign", "speed")}) == '`"sign"`, `"speed"`'
     assert gen._cell("a|b\nc") == "a\\|b c"
 
