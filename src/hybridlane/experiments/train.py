@@ -339,6 +339,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     # candidates even when later checks outrank it on the check's starts (docs/research-log.md, session 9).
     start_episode = 0 if tc.keep_best and tc.init_policy else None
     e = tc.num_envs
+    replay_failed = tc.failed_start_share > 0  # train.failed_start_share: track how each episode ends
     env = LaneChangeVectorEnv(e, scenario, training_env_config(cfg))
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
     scale = cfg.reward.training_scale  # Sec. 3: rewards x 1e-3 in training
@@ -387,15 +388,15 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             if measure is not None:
                 counters[f"{term}_weight"] = dual_update(counters[f"{term}_weight"], *measure, target, tc.dual_rate,
                                                          floor, ceiling)
-        payload = None
-        if average_first is not None and episode >= average_first:
-            nets64 = jax.device_get(policy_payload(cfg, nets, scenario, episode))
+        summed = average_first is not None and episode >= average_first
+        new_best = tc.keep_best and (best is None or score >= best["score"])
+        payload = jax.device_get(policy_payload(cfg, nets, scenario, episode)) if summed or new_best else None
+        if summed:
             for name in ("actor", "critic"):
-                tree = jax.tree.map(lambda a: np.asarray(a, np.float64), nets64[name])
+                tree = jax.tree.map(lambda a: np.asarray(a, np.float64), payload[name])
                 check_sum[name] = tree if check_sum[name] is None else jax.tree.map(np.add, check_sum[name], tree)
             check_sum["episodes"].append(episode)
-        if tc.keep_best and (best is None or score >= best["score"]):
-            payload = jax.device_get(policy_payload(cfg, nets, scenario, episode))
+        if new_best:
             best = {"score": score, "payload": payload}
             write_msgpack(best_path, POLICY_FORMAT, payload)
         if tc.exam_episodes:
@@ -497,8 +498,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 length += alive
                 for name, arr in flags.items():
                     arr |= alive & info[name]
-                ended = alive & (terminated | truncated)
-                end_obs[ended] = final[ended]
+                if replay_failed:
+                    ended = alive & (terminated | truncated)
+                    end_obs[ended] = final[ended]
                 alive = alive & ~(terminated | truncated)
                 obs = obs_next
                 if len(buffer) >= ready_at:
@@ -516,7 +518,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                         counters["update_calls"] += 1
                         counters["pending"] -= k_calls
             counters["episode"] = ep0 + n_active
-            if tc.failed_start_share > 0:
+            if replay_failed:
                 failed = flags["collision"] | flags["boundary_exit"] | ~ends_centred(end_obs, cfg)
                 failed_starts = add_failed_starts(failed_starts, starts[:n_active], failed[:n_active],
                                                   tc.failed_start_pool)
@@ -540,7 +542,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     "updates_per_s": (updates - updates_before) / round_s, "wall_s": wall,
                     **{f"{d[0]}_weight": counters[f"{d[0]}_weight"] for d in duals},
                     **({"start_seed": starts[i], "replayed_start": int(replayed[i]), "start_failed": int(failed[i])}
-                       if tc.failed_start_share > 0 else {}),
+                       if replay_failed else {}),
                     **_greedy_columns(greedy if i == n_active - 1 else None),
                 }
                 writer.add(row)
