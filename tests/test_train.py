@@ -1207,3 +1207,25 @@ def test_constraint_targets_need_criteria_checks_and_a_weight():
     with pytest.raises(ConfigError, match="comfort_weight_max"):
         with_overrides(preset("default"), ["train.comfort_target=0.8", "train.comfort_weight_max=0.1"])
     assert with_overrides(preset("default"), ["train.comfort_target=0.8"]).train.comfort_target == 0.8
+
+
+def test_the_greedy_failure_test_reruns_each_start(tmp_path):
+    """train.failed_start_test = "greedy": a training start counts as failed when the networks after its round,
+    run greedily from it (under the training episodes' perturbation), miss any of criteria 1-5; exploring
+    episodes that end off the road do not count when the greedy rerun passes."""
+    from importlib import resources
+
+    from hybridlane.experiments.checks import criteria_check
+
+    with resources.as_file(resources.files("hybridlane").joinpath("pretrained", "s1.toml")) as path:
+        cfg = with_overrides(load_config(path), [
+            "train.init_policy=pretrained:s1", "agent.learning_starts=1000000",  # no update: the networks stay s1's
+            "agent.epsilon_start=1.0", "agent.epsilon_decay_episodes=100", "train.num_envs=8", "train.keep_best=false",
+            "train.check_episodes=1", "train.exam_episodes=0", "train.perturb_scale=2",
+            "train.failed_start_share=0.25", "train.failed_start_test=greedy"])
+    rows = scalars(train(cfg, 1, "mpdqn", 0, tmp_path / "r", episodes=8, progress=False))
+    reruns = criteria_check(load_policy("pretrained:s1"), 1, train_module.training_env_config(cfg),
+                            [int(r["start_seed"]) for r in rows], [True] * len(rows))
+    assert [r["start_failed"] for r in rows] == [str(int(not x["success"])) for x in reruns]
+    assert {r["start_failed"] for r in rows} == {"0", "1"}
+    assert "0" in [r["start_failed"] for r in rows if r["collision"] == "1" or r["boundary_exit"] == "1"]

@@ -139,6 +139,12 @@ class TrainConfig:
     failed_start_pool: int = param(
         64, "starts", "ours", lo=1, doc="how many of the latest failed training starts failed_start_share draws from",
     )
+    failed_start_test: str = param(
+        "episode", "", "ours (docs/research-log.md, session 27)", choices=("episode", "greedy"),
+        doc="what makes a training start failed for failed_start_share: episode = the training episode's own "
+            "end (criteria 1-2, under exploration); greedy = the start run again greedily by the networks after "
+            "its round, missing any of criteria 1-5 (one greedy episode more per training episode)",
+    )
     eval_every: int = param(
         25, "episodes", "ours", lo=1, doc="a greedy unperturbed episode (the success check) after this many episodes",
     )

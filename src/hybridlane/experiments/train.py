@@ -58,7 +58,8 @@ from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
 from hybridlane.experiments.checks import (
     AVERAGE_EPISODE, CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, average_candidate_path, candidate_path, check_baseline,
-    check_means, check_score, check_seed, env_seed, exam_seed, exam_winner, rank_candidates, run_checks,
+    check_means, check_score, check_seed, criteria_check, env_seed, exam_seed, exam_winner, rank_candidates,
+    run_checks,
 )
 from hybridlane.sim.observation import OBSERVATION_NAMES, OBSERVATION_SIZE, normalisation_scale, observation_size
 
@@ -465,6 +466,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             n_active = min(e, total_episodes - ep0)
             eps = epsilon_at(cfg, ep0)
             options = {"perturb": True} if tc.perturb_starts else None  # None: traffic.perturb_on_reset decides
+            perturbed = tc.perturb_starts or cfg.traffic.perturb_on_reset
             starts, replayed, failed_starts = draw_failed_starts(
                 failed_starts, [env_seed(seed, ep0 + i) for i in range(e)], n_active, tc.failed_start_share,
                 np.random.default_rng([seed, 3, ep0]))
@@ -518,8 +520,15 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                         counters["update_calls"] += 1
                         counters["pending"] -= k_calls
             counters["episode"] = ep0 + n_active
-            if replay_failed:
+            if replay_failed and tc.failed_start_test == "greedy":  # the start again, greedily, after its round
+                nets = judged()
+                reruns = criteria_check(Policy(cfg, nets.actor, nets.critic, scenario, algo, ep0 + n_active,
+                                               agent=agent), scenario, training_env_config(cfg),
+                                        starts[:n_active], [perturbed] * n_active)
+                failed = np.array([not r["success"] for r in reruns] + [False] * (e - n_active))
+            elif replay_failed:
                 failed = flags["collision"] | flags["boundary_exit"] | ~ends_centred(end_obs, cfg)
+            if replay_failed:
                 failed_starts = add_failed_starts(failed_starts, starts[:n_active], failed[:n_active],
                                                   tc.failed_start_pool)
             round_s = time.perf_counter() - t_round
