@@ -1,0 +1,58 @@
+"""The config files under recipes/: they load, they say what docs/agent.md's recipe says, and their
+stages are the ones the docs describe."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from hybridlane.config import load_config, preset, to_flat_dict, with_overrides
+from hybridlane.experiments.refine import refine_stages
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = ROOT / "recipes"
+
+
+def docs_recipe_sets() -> list[str]:
+    """The ``--set`` values of docs/agent.md's recipe command (the block after "The latest recipe")."""
+    text = (ROOT / "docs" / "agent.md").read_text()
+    block = re.search(r"The latest recipe.*?```\n(.*?)```", text, re.S)
+    assert block, "docs/agent.md has no recipe block"
+    words = shlex.split(block.group(1).replace("\\\n", " "))
+    return [words[i + 1] for i, w in enumerate(words) if w == "--set"]
+
+
+def test_stages_toml_is_the_recipe_of_the_docs():
+    from_docs = with_overrides(preset("default"), docs_recipe_sets())
+    assert to_flat_dict(load_config(RECIPES / "stages.toml")) == to_flat_dict(from_docs)
+
+
+def test_the_scenario_1_recipe_adds_the_section_end_and_the_mean():
+    stages, best = (to_flat_dict(load_config(RECIPES / name)) for name in ("stages.toml", "s1-best.toml"))
+    assert {k: best[k] for k in stages if stages[k] != best[k]} == {
+        "observation.section_end": True, "reward.section_end_penalty": -150.0,
+        "refine.section_end_penalty": -300.0, "refine.exam_average_from": 0.25}
+
+
+@pytest.mark.parametrize("name", ["stages.toml", "s1-best.toml"])
+def test_the_recipes_stages(name):
+    cfg = load_config(RECIPES / name)
+    stages = refine_stages(cfg)
+    assert [s[0] for s in stages] == ["comfort", "inverse-ttc-1", "inverse-ttc-2", "inverse-ttc-3"]
+    assert [s[2] for s in stages] == [1000] * 4
+    thresholds = [s[1].reward.inverse_ttc_threshold for s in stages[1:]]
+    assert thresholds == pytest.approx([0.2, 0.2 * 0.4 ** 0.5, 0.08])  # 0.2 down to 0.08 in geometric steps
+    assert [s[1].train.exam_tolerance for s in stages] == [4, 4, 4, 0]
+    assert all(s[1].train.exam_episodes == 400 for s in stages)
+    comfort, *hinges = (s[1] for s in stages)
+    assert comfort.train.perturb_scale == 1.0 and all(h.train.perturb_scale == 2.0 for h in hinges)
+    assert all(h.reward.weights.lane_keeping == pytest.approx(cfg.reward.weights.lane_keeping / 3) for h in hinges)
+    if name == "s1-best.toml":
+        assert comfort.reward.section_end_penalty == -150.0
+        assert all(h.reward.section_end_penalty == -300.0 for h in hinges)
+        assert all(s[1].train.exam_average_from == 0.25 for s in stages)
+    else:
+        assert all(s[1].reward.section_end_penalty == 0.0 and s[1].train.exam_average_from == 0.0 for s in stages)
