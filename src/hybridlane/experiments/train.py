@@ -466,7 +466,6 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             n_active = min(e, total_episodes - ep0)
             eps = epsilon_at(cfg, ep0)
             options = {"perturb": True} if tc.perturb_starts else None  # None: traffic.perturb_on_reset decides
-            perturbed = tc.perturb_starts or cfg.traffic.perturb_on_reset
             starts, replayed, failed_starts = draw_failed_starts(
                 failed_starts, [env_seed(seed, ep0 + i) for i in range(e)], n_active, tc.failed_start_share,
                 np.random.default_rng([seed, 3, ep0]))
@@ -521,7 +520,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                         counters["pending"] -= k_calls
             counters["episode"] = ep0 + n_active
             if replay_failed and tc.failed_start_test == "greedy":  # the start again, greedily, after its round
-                nets = judged()
+                nets, perturbed = judged(), tc.perturb_starts or cfg.traffic.perturb_on_reset  # as ``options`` says
                 reruns = criteria_check(Policy(cfg, nets.actor, nets.critic, scenario, algo, ep0 + n_active,
                                                agent=agent), scenario, training_env_config(cfg),
                                         starts[:n_active], [perturbed] * n_active)
