@@ -340,7 +340,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     # candidates even when later checks outrank it on the check's starts (docs/research-log.md, session 9).
     start_episode = 0 if tc.keep_best and tc.init_policy else None
     e = tc.num_envs
-    replay_failed = tc.failed_start_share > 0  # train.failed_start_share: track how each episode ends
+    replay_failed = tc.failed_start_share > 0  # train.failed_start_share: judge each training start
+    track_ends = replay_failed and tc.failed_start_test == "episode"  # that test reads each episode's end
     env = LaneChangeVectorEnv(e, scenario, training_env_config(cfg))
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
     scale = cfg.reward.training_scale  # Sec. 3: rewards x 1e-3 in training
@@ -499,7 +500,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 length += alive
                 for name, arr in flags.items():
                     arr |= alive & info[name]
-                if replay_failed:
+                if track_ends:
                     ended = alive & (terminated | truncated)
                     end_obs[ended] = final[ended]
                 alive = alive & ~(terminated | truncated)
@@ -519,15 +520,15 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                         counters["update_calls"] += 1
                         counters["pending"] -= k_calls
             counters["episode"] = ep0 + n_active
-            if replay_failed and tc.failed_start_test == "greedy":  # the start again, greedily, after its round
-                nets, perturbed = judged(), tc.perturb_starts or cfg.traffic.perturb_on_reset  # as ``options`` says
-                reruns = criteria_check(Policy(cfg, nets.actor, nets.critic, scenario, algo, ep0 + n_active,
-                                               agent=agent), scenario, training_env_config(cfg),
-                                        starts[:n_active], [perturbed] * n_active)
-                failed = np.array([not r["success"] for r in reruns] + [False] * (e - n_active))
-            elif replay_failed:
-                failed = flags["collision"] | flags["boundary_exit"] | ~ends_centred(end_obs, cfg)
             if replay_failed:
+                if track_ends:
+                    failed = flags["collision"] | flags["boundary_exit"] | ~ends_centred(end_obs, cfg)
+                else:  # "greedy": the start again, greedily, after its round
+                    nets, perturbed = judged(), tc.perturb_starts or cfg.traffic.perturb_on_reset  # as ``options``
+                    reruns = criteria_check(Policy(cfg, nets.actor, nets.critic, scenario, algo, ep0 + n_active,
+                                                   agent=agent), scenario, training_env_config(cfg),
+                                            starts[:n_active], [perturbed] * n_active)
+                    failed = np.array([not r["success"] for r in reruns] + [False] * (e - n_active))
                 failed_starts = add_failed_starts(failed_starts, starts[:n_active], failed[:n_active],
                                                   tc.failed_start_pool)
             round_s = time.perf_counter() - t_round
