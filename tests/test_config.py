@@ -71,6 +71,8 @@ def test_to_toml_round_trip(tmp_path):
         ({"observation": {"normalize": 1}}, "observation.normalize: expected true or false"),
         ({"reward": {"weights": 3}}, "reward.weights: expected a table"),
         ({"observation": {"missing_gap": 20.0}}, "observation.missing_gap must be at least"),
+        ({"train": {"failed_start_test": "greedy"}}, "failed_start_test = \"greedy\" needs train.failed_start_share"),
+        ({"refine": {"section_end_penalty": -300.0}}, "refine.section_end_penalty needs observation.section_end"),
     ],
 )
 def test_bad_values_name_the_field(data, message):

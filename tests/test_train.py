@@ -859,7 +859,7 @@ def test_refine_stages_of_a_config():
     (_, s1, _), (_, s2, _) = refine_stages(sloped)
     assert (s1.reward.lane_keeping_linear, s2.reward.lane_keeping_linear, sloped.reward.lane_keeping_linear) == (
         0.0, 0.5, 0.0)  # the inverse-TTC stage's alone; 0 keeps the run's own
-    charged = with_overrides(cfg, ["refine.section_end_penalty=-300"])
+    charged = with_overrides(cfg, ["observation.section_end=true", "refine.section_end_penalty=-300"])
     (_, c1, _), (_, c2, _) = refine_stages(charged)
     assert (c1.reward.section_end_penalty, c2.reward.section_end_penalty, charged.reward.section_end_penalty) == (
         0.0, -300.0, 0.0)  # the inverse-TTC stage's alone

@@ -233,8 +233,14 @@ def _check_consistency(cfg: Config) -> None:
                           "train.inverse_ttc_weight_max")
     if tc.time_gap_target and not 0 < w.time_gap <= tc.time_gap_weight_max:
         raise ConfigError("train.time_gap_target needs reward.weights.time_gap above 0 and at most train.time_gap_weight_max")
+    if tc.failed_start_test == "greedy" and not tc.failed_start_share:
+        raise ConfigError("train.failed_start_test = \"greedy\" needs train.failed_start_share above 0 (it tests "
+                          "the starts that share replays)")
     refine = cfg.refine
     if refine.inverse_ttc_threshold_first and refine.inverse_ttc_stages < 2:
         raise ConfigError("refine.inverse_ttc_threshold_first needs refine.inverse_ttc_stages of 2 or more")
+    if refine.section_end_penalty and not obs.section_end:
+        raise ConfigError("refine.section_end_penalty needs observation.section_end (the state must show when "
+                          "the charge comes)")
     if traffic.profile_min_period > traffic.profile_max_period:
         raise ConfigError("traffic.profile_min_period must not exceed traffic.profile_max_period")
