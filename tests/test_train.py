@@ -67,8 +67,8 @@ EXAM_OF_THE_MEAN = ["train.check_episodes=2", "train.check_success=lanes", "trai
 
 
 @pytest.mark.parametrize("extra", [[], ["train.policy_average_rate=0.05"], EXAM_OF_THE_MEAN,
-                                   ["train.failed_start_share=0.5"]],
-                         ids=["online", "averaged", "exam-of-the-mean", "failed-starts"])
+                                   ["train.failed_start_share=0.5"], ["train.baseline_share=0.25"]],
+                         ids=["online", "averaged", "exam-of-the-mean", "failed-starts", "baseline-episodes"])
 def test_resume_repeats_the_uninterrupted_run(tiny, tmp_path, extra):
     cfg = with_overrides(tiny, extra)  # averaged, exam of the mean: the checkpoint carries the average or the sum
     full = train(cfg, 1, "pdqn", 0, tmp_path / "full", episodes=12, progress=False)
@@ -384,6 +384,31 @@ def test_failed_starts_are_replayed(tiny, tmp_path):
         pool = pool[-3:]
     assert replays > 0
     assert rows == scalars(train(cfg, 1, "mpdqn", 2, tmp_path / "again", episodes=24, progress=False))
+
+
+def test_baseline_share_drives_its_slots_by_mobil_idm(tiny, tmp_path):
+    """train.baseline_share: the first round(share x n) episodes of each round are driven by MOBIL+IDM, its
+    action held for the decision step, so they are MOBIL+IDM's own episodes from those starts (return,
+    length, end); the others are the networks'. Their transitions go to the replay buffer as any other."""
+    from hybridlane.baselines import MobilIdmController
+    from hybridlane.experiments.checks import env_seed
+    from hybridlane.experiments.record import record_batch
+
+    cfg = with_overrides(tiny, ["train.baseline_share=0.5", "agent.epsilon_start=0.5"])
+    rows = scalars(train(cfg, 1, "mpdqn", 2, tmp_path / "r", episodes=8, progress=False))
+    assert [r["baseline_episode"] for r in rows] == ["1", "1", "0", "0"] * 2
+    env_cfg = train_module.training_env_config(cfg)
+    controller = MobilIdmController(env_cfg)
+    controller.decision_steps = cfg.dynamics.decision_steps
+    driven = [i for i, r in enumerate(rows) if r["baseline_episode"] == "1"]
+    tables = record_batch(env_cfg, 1, controller, [env_seed(2, i) for i in driven], [True] * len(driven))
+    for i, table in zip(driven, tables):
+        ego = table.columns["vehicle"] == 0
+        # rtol: the training stores (and applies) the actions in the actor's float32
+        np.testing.assert_allclose(float(rows[i]["return"]), np.nansum(table.columns["reward_total"][ego]), rtol=1e-6)
+        assert int(rows[i]["length"]) == np.count_nonzero(np.isfinite(table.columns["reward_total"][ego]))
+    assert {r["return"] for r in rows if r["baseline_episode"] == "0"}.isdisjoint(rows[i]["return"] for i in driven)
+    assert int(rows[-1]["transitions"]) == sum(int(r["length"]) for r in rows)
 
 
 def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():
@@ -863,6 +888,9 @@ def test_refine_stages_of_a_config():
     (_, c1, _), (_, c2, _) = refine_stages(charged)
     assert (c1.reward.section_end_penalty, c2.reward.section_end_penalty, charged.reward.section_end_penalty) == (
         0.0, -300.0, 0.0)  # the inverse-TTC stage's alone
+    shown = with_overrides(cfg, ["refine.baseline_share=0.25"])
+    assert [c.train.baseline_share for _, c, _ in refine_stages(shown)] + [shown.train.baseline_share] == [
+        0.25, 0.25, 0.0]  # every stage's, the training's own untouched
     own_charge = with_overrides(cfg, ["reward.section_end_penalty=-150"])
     assert [c.reward.section_end_penalty for _, c, _ in refine_stages(own_charge)] == [-150.0, -150.0]
     own_slope = with_overrides(cfg, ["reward.lane_keeping_linear=0.2"])

@@ -145,6 +145,14 @@ class TrainConfig:
             "end (criteria 1-2, under exploration); greedy = the start run again greedily by the networks after "
             "its round, missing any of criteria 1-5 (one greedy episode more per training episode)",
     )
+    baseline_share: float = param(
+        0.0, "", "ours (as demonstrations in DQfD, Hester et al. 2018, without its margin loss; "
+        "docs/research-log.md, session 28)", lo=0.0, hi=1.0,
+        doc="this share of each round's training episodes is driven by MOBIL+IDM (its action held for the "
+            "decision step) instead of the networks, and its transitions are stored as the agent's: off-policy "
+            "data of a patient pass that the learned manoeuvre does not explore; the checks, the exam and the "
+            "evaluation are the networks' alone; 0 = none",
+    )
     eval_every: int = param(
         25, "episodes", "ours", lo=1, doc="a greedy unperturbed episode (the success check) after this many episodes",
     )
@@ -397,6 +405,11 @@ class RefineConfig:
         0.0, "1/update", "ours (docs/research-log.md, session 25)", lo=0.0, hi=1.0,
         doc="train.policy_average_rate of the stages (the training before them keeps train's); "
             "0 = train.policy_average_rate",
+    )
+    baseline_share: float = param(
+        0.0, "", "ours (docs/research-log.md, session 28)", lo=0.0, hi=1.0,
+        doc="train.baseline_share of the stages (the training before them keeps train's), whose reward ranks "
+            "MOBIL+IDM's patient pass above the training's hurried one; 0 = train.baseline_share",
     )
     exam_tolerance_over: str = param(
         "stage", "", "ours (docs/research-log.md, session 9)", choices=("stage", "chain"),

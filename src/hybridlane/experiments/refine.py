@@ -26,8 +26,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     """The refine stages of a run's config, in order: (name, the stage's config, episodes).
 
     A stage's config is the run's with constant ``refine.epsilon``, the larger of the two exam tolerances,
-    ``refine.exam_episodes``, ``exam_candidates``, ``exam_average_from``, ``policy_average_rate`` and
-    ``smoothness_temporal`` when set, the stage's reward weights (and, in the inverse-TTC stage, margins,
+    ``refine.exam_episodes``, ``exam_candidates``, ``exam_average_from``, ``policy_average_rate``,
+    ``baseline_share`` and ``smoothness_temporal`` when set, the stage's reward weights (and, in the inverse-TTC stage, margins,
     R3's and R4's scales, R4's slope, the section-end charge, the training starts' perturbation scale and
     the safety filter), ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
     ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
@@ -44,7 +44,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
             cfg.train, exam_tolerance=tolerance, exam_episodes=r.exam_episodes or cfg.train.exam_episodes,
             exam_candidates=r.exam_candidates or cfg.train.exam_candidates,
             exam_average_from=r.exam_average_from or cfg.train.exam_average_from,
-            policy_average_rate=r.policy_average_rate or cfg.train.policy_average_rate),
+            policy_average_rate=r.policy_average_rate or cfg.train.policy_average_rate,
+            baseline_share=r.baseline_share or cfg.train.baseline_share),
         agent=dataclasses.replace(cfg.agent, epsilon_start=r.epsilon, epsilon_end=r.epsilon, epsilon_decay_episodes=0,
                                   smoothness_temporal=r.smoothness_temporal or cfg.agent.smoothness_temporal))
     comfort = dataclasses.replace(base, reward=dataclasses.replace(

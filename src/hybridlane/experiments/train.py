@@ -61,6 +61,8 @@ from hybridlane.experiments.checks import (
     check_means, check_score, check_seed, criteria_check, env_seed, exam_seed, exam_winner, rank_candidates,
     run_checks,
 )
+from hybridlane.baselines import MobilIdmController
+from hybridlane.sim.actions import parameter_bounds, project_action
 from hybridlane.sim.observation import OBSERVATION_NAMES, OBSERVATION_SIZE, normalisation_scale, observation_size
 
 HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
@@ -141,6 +143,23 @@ def draw_failed_starts(pool: list[int], fresh: list[int], n_active: int, share: 
     for slot, j in zip(range(n_active - n, n_active), picks):
         starts[slot], replayed[slot] = pool[j], True
     return starts, replayed, [x for j, x in enumerate(pool) if j not in picks]
+
+
+def baseline_slots(n_active: int, num_envs: int, share: float) -> np.ndarray:
+    """train.baseline_share: which of a round's slots MOBIL+IDM drives, the first round(share x n_active)
+    (the replayed failed starts take the last active slots)."""
+    return np.arange(num_envs) < int(round(share * n_active))
+
+
+def baseline_actions(k: np.ndarray, x: np.ndarray, k_base: np.ndarray, a_base: np.ndarray, slots: np.ndarray,
+                     low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The round's actions (k [E], every k's parameters x [E, 3, 2]) with the baseline's in ``slots``: its k,
+    and its (a_x, a_y) clipped into that k's range of Table 1 as x[k]; the other k's parameters stay the
+    actor's, which P-DQN's critic reads beside them."""
+    k, x = np.where(slots, k_base, k), np.array(x, copy=True)
+    rows = np.flatnonzero(slots)
+    x[rows, k[rows]], _ = project_action(np.asarray(k[rows]), np.asarray(a_base, float)[rows], low, high)
+    return k, x
 
 
 def add_failed_starts(pool: list[int], starts: list[int], failed: np.ndarray, size: int) -> list[int]:
@@ -342,6 +361,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     e = tc.num_envs
     replay_failed = tc.failed_start_share > 0  # train.failed_start_share: judge each training start
     track_ends = replay_failed and tc.failed_start_test == "episode"  # that test reads each episode's end
+    mobil_idm = MobilIdmController(training_env_config(cfg)) if tc.baseline_share > 0 else None
+    low, high = parameter_bounds(cfg.dynamics)
     env = LaneChangeVectorEnv(e, scenario, training_env_config(cfg))
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
     scale = cfg.reward.training_scale  # Sec. 3: rewards x 1e-3 in training
@@ -471,6 +492,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 failed_starts, [env_seed(seed, ep0 + i) for i in range(e)], n_active, tc.failed_start_share,
                 np.random.default_rng([seed, 3, ep0]))
             obs, _ = env.reset(seed=starts, options=options)
+            driven = baseline_slots(n_active, e, tc.baseline_share)  # train.baseline_share: MOBIL+IDM's slots
+            if driven.any():
+                mobil_idm.reset_batch(e)
             end_obs = np.zeros_like(obs)
             alive = np.arange(e) < n_active
             ret = np.zeros(e)
@@ -484,6 +508,11 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 k, x = agent.act(state.actor, state.critic, obs, act_key, np.float32(eps), np.int32(counters["vstep"]))
                 counters["vstep"] += 1
                 k, x = np.asarray(k), np.asarray(x)
+                if driven.any():  # its transitions are stored as the agent's (off-policy data)
+                    sim, now = env.sim, env.sim.state
+                    k, x = baseline_actions(k, x, *mobil_idm.act_batch(obs, {
+                        "t": now.t, "x": now.x, "y": now.y, "vx": now.vx, "vy": now.vy, "lane": sim.lanes}),
+                        driven, low, high)
                 obs_next, _, terminated, truncated, info = env.step((k, x[np.arange(e), k]))
                 final = obs_next
                 if "_final_obs" in info:  # same-step autoreset: the ended episodes' true last observation
@@ -552,6 +581,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     **{f"{d[0]}_weight": counters[f"{d[0]}_weight"] for d in duals},
                     **({"start_seed": starts[i], "replayed_start": int(replayed[i]), "start_failed": int(failed[i])}
                        if replay_failed else {}),
+                    **({"baseline_episode": int(driven[i])} if mobil_idm is not None else {}),
                     **_greedy_columns(greedy if i == n_active - 1 else None),
                 }
                 writer.add(row)
