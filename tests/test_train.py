@@ -411,6 +411,36 @@ def test_baseline_share_drives_its_slots_by_mobil_idm(tiny, tmp_path):
     assert int(rows[-1]["transitions"]) == sum(int(r["length"]) for r in rows)
 
 
+def test_baseline_filter_keeps_the_episodes_that_pass_criteria_1_and_3(tiny, tmp_path, monkeypatch):
+    """train.baseline_filter = "criteria": MOBIL+IDM's training episodes reach the replay buffer only when
+    they are safe and their longest spell off the ideal lane, counted at the decisions, is within criterion
+    3's limit (lowered here to split the short episodes of the tiny config); the others' transitions never do."""
+    from hybridlane.baselines import MobilIdmController
+    from hybridlane.experiments.checks import env_seed
+    from hybridlane.experiments.record import record_batch
+
+    cfg = with_overrides(tiny, ["train.baseline_share=1.0", "train.baseline_filter=criteria"])
+    env_cfg = train_module.training_env_config(cfg)
+    controller = MobilIdmController(env_cfg)
+    controller.decision_steps = steps = cfg.dynamics.decision_steps
+    tables = record_batch(env_cfg, 1, controller, [env_seed(2, i) for i in range(8)], [True] * 8)
+    waits = []
+    for table in tables:  # the spells at the decisions: physics steps 0, 5, 10, ... before the last
+        off = table.pivot("lane")[:-1:steps, 0] != table.pivot("ideal_lane")[:-1:steps, 0]
+        spell = longest = 0.0
+        for o in off:
+            spell = spell + steps * cfg.dynamics.dt if o else 0.0
+            longest = max(longest, spell)
+        waits.append(longest)
+    limit = min(waits) + 0.25  # between two multiples of the 0.5 s decision
+    kept = np.array(waits) <= limit
+    assert kept.any() and not kept.all(), waits
+    monkeypatch.setattr(train_module, "LINGER_LIMIT_S", limit)
+    rows = scalars(train(cfg, 1, "mpdqn", 2, tmp_path / "r", episodes=8, progress=False))
+    assert [r["baseline_kept"] for r in rows] == [str(int(x)) for x in kept]
+    assert int(rows[-1]["transitions"]) == sum(int(r["length"]) for r, x in zip(rows, kept) if x)
+
+
 def test_rank_candidates_keeps_the_best_checks_later_first_on_ties():
     from hybridlane.experiments.checks import rank_candidates
 

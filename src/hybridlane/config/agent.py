@@ -153,6 +153,13 @@ class TrainConfig:
             "data of a patient pass that the learned manoeuvre does not explore; the checks, the exam and the "
             "evaluation are the networks' alone; 0 = none",
     )
+    baseline_filter: str = param(
+        "none", "", "ours (docs/research-log.md, session 28)", choices=("none", "criteria"),
+        doc="which of baseline_share's MOBIL+IDM episodes reach the replay buffer: none = every one; criteria = "
+            "those without a collision or exit whose longest spell off the ideal lane, counted at the "
+            "decisions, is at most criterion 3's 15 s (MOBIL+IDM waits longer on some starts), stored as "
+            "they end",
+    )
     eval_every: int = param(
         25, "episodes", "ours", lo=1, doc="a greedy unperturbed episode (the success check) after this many episodes",
     )

@@ -56,6 +56,7 @@ import numpy as np
 from hybridlane.config import Config, ConfigError, load_config, to_flat_dict, to_toml, with_overrides
 from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
+from hybridlane.experiments.criteria import LINGER_LIMIT_S
 from hybridlane.experiments.checks import (
     AVERAGE_EPISODE, CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, average_candidate_path, candidate_path, check_baseline,
     check_means, check_score, check_seed, criteria_check, env_seed, exam_seed, exam_winner, rank_candidates,
@@ -367,6 +368,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
     scale = cfg.reward.training_scale  # Sec. 3: rewards x 1e-3 in training
     ratio = cfg.agent.updates_per_transition
+    decision_s = cfg.dynamics.dt * cfg.dynamics.decision_steps  # s between two decisions
     k_calls = tc.updates_per_call
     ready_at = max(cfg.agent.learning_starts, cfg.agent.batch_size)
     wall0 = time.perf_counter() - (float(rows[-1]["wall_s"]) if rows else 0.0)
@@ -495,6 +497,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             driven = baseline_slots(n_active, e, tc.baseline_share)  # train.baseline_share: MOBIL+IDM's slots
             if driven.any():
                 mobil_idm.reset_batch(e)
+            held = driven if tc.baseline_filter == "criteria" else np.zeros(e, bool)  # stored as their episodes end
+            held_rows: list[dict] = []
+            spell, longest = np.zeros(e), np.zeros(e)  # s off the ideal lane at the decisions (criterion 3)
             end_obs = np.zeros_like(obs)
             alive = np.arange(e) < n_active
             ret = np.zeros(e)
@@ -513,15 +518,22 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     k, x = baseline_actions(k, x, *mobil_idm.act_batch(obs, {
                         "t": now.t, "x": now.x, "y": now.y, "vx": now.vx, "vy": now.vy, "lane": sim.lanes}),
                         driven, low, high)
+                if held.any():
+                    spell = np.where(env.sim.lanes[:, 0] != env.sim.ideal_lanes, spell + decision_s, 0.0)
+                    longest = np.maximum(longest, spell)
                 obs_next, _, terminated, truncated, info = env.step((k, x[np.arange(e), k]))
                 final = obs_next
                 if "_final_obs" in info:  # same-step autoreset: the ended episodes' true last observation
                     final = np.where(info["_final_obs"][:, None], info["final_obs"], obs_next)
-                costs = {"costs": np.stack([info["reward_terms"][d[0]][alive] for d in duals], 1)} if duals else {}
-                buffer.add(obs=obs[alive], k=k[alive], params=x[alive],
-                           reward=(info["reward_total"][alive] * scale).astype(np.float32),
-                           next_obs=final[alive], terminated=terminated[alive].astype(np.float32), **costs)
-                n_new = int(alive.sum())
+                costs = {"costs": np.stack([info["reward_terms"][d[0]] for d in duals], 1)} if duals else {}
+                step_rows = dict(obs=obs, k=k, params=x, reward=(info["reward_total"] * scale).astype(np.float32),
+                                 next_obs=final, terminated=terminated.astype(np.float32), **costs)
+                stored = alive & ~held
+                buffer.add(**{key: v[stored] for key, v in step_rows.items()})
+                if held.any():
+                    held_rows.append({"slot": np.flatnonzero(alive & held),
+                                      **{key: v[alive & held] for key, v in step_rows.items()}})
+                n_new = int(stored.sum())
                 counters["transitions"] += n_new
                 ret += np.where(alive, info["reward_total"], 0.0)
                 terms += np.where(alive[:, None], np.stack([info["reward_terms"][t] for t in TERM_NAMES], 1), 0.0)
@@ -549,6 +561,12 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                         counters["update_calls"] += 1
                         counters["pending"] -= k_calls
             counters["episode"] = ep0 + n_active
+            kept = held & ~flags["collision"] & ~flags["boundary_exit"] & (longest <= LINGER_LIMIT_S)
+            for chunk in held_rows:  # train.baseline_filter: MOBIL+IDM's episodes that passed criteria 1 and 3
+                mask = kept[chunk.pop("slot")]
+                buffer.add(**{key: v[mask] for key, v in chunk.items()})
+                counters["transitions"] += int(mask.sum())
+                counters["pending"] += int(mask.sum()) * ratio if len(buffer) >= ready_at else 0
             if replay_failed:
                 if track_ends:
                     failed = flags["collision"] | flags["boundary_exit"] | ~ends_centred(end_obs, cfg)
@@ -582,6 +600,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     **({"start_seed": starts[i], "replayed_start": int(replayed[i]), "start_failed": int(failed[i])}
                        if replay_failed else {}),
                     **({"baseline_episode": int(driven[i])} if mobil_idm is not None else {}),
+                    **({"baseline_kept": int(kept[i] or not held[i])} if tc.baseline_filter == "criteria" else {}),
                     **_greedy_columns(greedy if i == n_active - 1 else None),
                 }
                 writer.add(row)
