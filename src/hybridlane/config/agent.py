@@ -415,8 +415,8 @@ class RefineConfig:
     )
     baseline_share: float = param(
         0.0, "", "ours (docs/research-log.md, session 28)", lo=0.0, hi=1.0,
-        doc="train.baseline_share of the stages (the training before them keeps train's), whose reward ranks "
-            "MOBIL+IDM's patient pass above the training's hurried one; 0 = train.baseline_share",
+        doc="train.baseline_share of the stages (the training before them keeps train's), whose reward can rank "
+            "a patient pass above the training's hurried one (scenario 2); 0 = train.baseline_share",
     )
     exam_tolerance_over: str = param(
         "stage", "", "ours (docs/research-log.md, session 9)", choices=("stage", "chain"),
