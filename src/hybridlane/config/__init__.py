@@ -237,6 +237,9 @@ def _check_consistency(cfg: Config) -> None:
         raise ConfigError("train.failed_start_test = \"greedy\" needs train.failed_start_share above 0 (it tests "
                           "the starts that share replays)")
     refine = cfg.refine
+    if tc.baseline_filter != "none" and not (tc.baseline_share or refine.baseline_share):
+        raise ConfigError("train.baseline_filter needs train.baseline_share or refine.baseline_share above 0 (it "
+                          "filters the episodes those shares drive)")
     if refine.inverse_ttc_threshold_first and refine.inverse_ttc_stages < 2:
         raise ConfigError("refine.inverse_ttc_threshold_first needs refine.inverse_ttc_stages of 2 or more")
     if refine.section_end_penalty and not obs.section_end:

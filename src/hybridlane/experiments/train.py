@@ -53,16 +53,16 @@ from typing import Any
 
 import numpy as np
 
+from hybridlane.baselines import MobilIdmController
 from hybridlane.config import Config, ConfigError, load_config, to_flat_dict, to_toml, with_overrides
 from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
-from hybridlane.experiments.criteria import LINGER_LIMIT_S
 from hybridlane.experiments.checks import (
     AVERAGE_EPISODE, CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, average_candidate_path, candidate_path, check_baseline,
     check_means, check_score, check_seed, criteria_check, env_seed, exam_seed, exam_winner, rank_candidates,
     run_checks,
 )
-from hybridlane.baselines import MobilIdmController
+from hybridlane.experiments.criteria import LINGER_LIMIT_S
 from hybridlane.sim.actions import parameter_bounds, project_action
 from hybridlane.sim.observation import OBSERVATION_NAMES, OBSERVATION_SIZE, normalisation_scale, observation_size
 
