@@ -215,6 +215,13 @@ def reset_uniforms(seed: int, size: int) -> np.ndarray:
     return episode_uniforms(int(seed), 0, size)[0]
 
 
+def vehicle_state(sim) -> dict[str, np.ndarray]:
+    """What a batched controller's ``act_batch(obs, vehicles)`` reads of a ``Simulation``: the current ``t`` [E]
+    and ``x, y, vx, vy, lane`` [E, N] (views, not copies)."""
+    s = sim.state
+    return {"t": s.t, "x": s.x, "y": s.y, "vx": s.vx, "vy": s.vy, "lane": sim.lanes}
+
+
 def record_batch(
     cfg: Config, scenario: int, controller, seeds: Sequence[int], perturb: Sequence[bool],
     episodes: Sequence[int] | None = None, on_done: Callable[[int], None] | None = None,
@@ -245,10 +252,9 @@ def record_batch(
     act_hist, reward_hist, last_rows = [], [], []
     alive = np.ones(e, bool)
     while alive.any():
-        current = {"t": s.t, "x": s.x, "y": s.y, "vx": s.vx, "vy": s.vy, "lane": sim.lanes}
-        k, params = controller.act_batch(obs, current)
+        k, params = controller.act_batch(obs, vehicle_state(sim))
         r = sim.step(np.asarray(k, np.int64), np.asarray(params, float), record=True)
-        s, obs = sim.state, r.obs
+        obs = r.obs
         tr = r.trajectory
         n_sub = tr["t"].shape[0]
         kin = np.stack((tr["x"], tr["y"], tr["vx"], tr["vy"]), axis=-1)

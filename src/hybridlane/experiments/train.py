@@ -63,6 +63,7 @@ from hybridlane.experiments.checks import (
     run_checks,
 )
 from hybridlane.experiments.criteria import LINGER_LIMIT_S
+from hybridlane.experiments.record import vehicle_state
 from hybridlane.sim.actions import parameter_bounds, project_action
 from hybridlane.sim.observation import OBSERVATION_NAMES, OBSERVATION_SIZE, normalisation_scale, observation_size
 
@@ -514,10 +515,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 counters["vstep"] += 1
                 k, x = np.asarray(k), np.asarray(x)
                 if driven.any():  # its transitions are stored as the agent's (off-policy data)
-                    sim, now = env.sim, env.sim.state
-                    k, x = baseline_actions(k, x, *mobil_idm.act_batch(obs, {
-                        "t": now.t, "x": now.x, "y": now.y, "vx": now.vx, "vy": now.vy, "lane": sim.lanes}),
-                        driven, low, high)
+                    k, x = baseline_actions(k, x, *mobil_idm.act_batch(obs, vehicle_state(env.sim)), driven, low, high)
                 if held.any():
                     spell = np.where(env.sim.lanes[:, 0] != env.sim.ideal_lanes, spell + decision_s, 0.0)
                     longest = np.maximum(longest, spell)
