@@ -136,6 +136,7 @@ def run_cli(capsys, *argv):
     (["--controller", "mobil-idm", "--scenario", "1", "--episodes", "0"], "--episodes"),
     (["--controller", "mobil-idm", "--scenario", "1", "--episodes", "ten"], "--episodes"),
     (["--controller", "idm-only", "--scenario", "1"], "unknown controller"),
+    (["--controller", "scripted-pass", "--scenario", "3"], "scenarios 1, 2, 4, not 3"),
     (["--scenario", "1"], "exactly one of"),
     (["--controller", "mobil-idm", "--policy", "x", "--scenario", "1"], "exactly one of"),
     (["--controller", "mobil-idm", "--scenario", "1", "--set", "road.lane_width=-1"], "lane_width"),
@@ -163,6 +164,15 @@ def test_cli_runs_the_baseline(capsys, tmp_path):
     assert code == 0 and "mobil-idm scenario 3" in stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["unperturbed"]["lane_changes"] == 2.0 and summary["episodes"] == 2
+
+
+def test_cli_runs_the_scripted_pass(capsys, tmp_path):
+    out = tmp_path / "eval-s2"
+    code, stdout, _ = run_cli(capsys, "--controller", "scripted-pass", "--scenario", "2", "--episodes", "2",
+                              "--out", str(out), "--no-progress")
+    assert code == 0 and "scripted-pass scenario 2" in stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["unperturbed"]["lane_changes"] == 1.0 and summary["counts"]["collisions"] == 0
 
 
 def test_cli_policy_without_agents_or_with_a_bad_spec(capsys, tmp_path):

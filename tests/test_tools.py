@@ -1,4 +1,5 @@
-"""The diagnostic scripts under tools/ (ittc_peaks.py, reward_terms.py, s4_plan.py, s4_clone.py) on real episodes."""
+"""The diagnostic scripts under tools/ (ittc_peaks.py, reward_terms.py, s4_plan.py, s4_clone.py,
+tune_scripted_pass.py) on real episodes."""
 
 import importlib.util
 import sys
@@ -257,3 +258,26 @@ def test_s4_clone_refuses_demonstrations_of_another_width(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "its states have 24 values" in err and "observes 25" in err
     assert not out.exists()
+
+
+def test_tune_scripted_pass_ranks_plans_below_mobil_idm_first(capsys):
+    """tools/tune_scripted_pass.py: every row's counts are within the starts, and
+    a plan below MOBIL+IDM on both measures ranks above any that is not; the best prints as --set lines
+    that the configuration takes."""
+    from hybridlane.config import with_overrides
+
+    tool = _tool("tune_scripted_pass")
+    assert tool.main(["--plans", "4", "--refine", "2", "--starts", "4"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    ref_c, ref_i = (float(v) for v in out[0].split(": C ")[1].replace(", max ITTC", "").split())
+    rows = [line.strip("| ").split(" | ") for line in out if line.startswith("| ") and line.split(" | ")[0][2:3].isdigit()]
+    assert len(rows) == 6
+    below = [float(r[1]) < ref_c and float(r[2]) < ref_i for r in rows]
+    assert below == sorted(below, reverse=True)
+    for r in rows:
+        normal, wide = (int(v) for v in r[0].split(" + "))
+        assert 0 <= normal <= 5 and 0 <= wide <= 4
+    sets = out[-1].split("--set ")[1:]
+    cfg = with_overrides(preset("default"), [s.strip() for s in sets])
+    column = 5 + list(tool.BOX).index("pass_distance")  # after the counts, C, ITTC and the wide starts' two
+    assert cfg.scripted_pass.pass_distance == pytest.approx(float(rows[0][column]))

@@ -386,19 +386,21 @@ def test_failed_starts_are_replayed(tiny, tmp_path):
     assert rows == scalars(train(cfg, 1, "mpdqn", 2, tmp_path / "again", episodes=24, progress=False))
 
 
-def test_baseline_share_drives_its_slots_by_mobil_idm(tiny, tmp_path):
-    """train.baseline_share: the first round(share x n) episodes of each round are driven by MOBIL+IDM, its
-    action held for the decision step, so they are MOBIL+IDM's own episodes from those starts (return,
-    length, end); the others are the networks'. Their transitions go to the replay buffer as any other."""
-    from hybridlane.baselines import MobilIdmController
+@pytest.mark.parametrize("demonstrator", ["mobil-idm", "scripted-pass"])
+def test_baseline_share_drives_its_slots_by_the_demonstrator(tiny, tmp_path, demonstrator):
+    """train.baseline_share: the first round(share x n) episodes of each round are driven by the
+    demonstrator (train.baseline_controller: MOBIL+IDM or the scripted pass), its action held for the
+    decision step, so they are its own episodes from those starts (return, length, end); the others are
+    the networks'. Their transitions go to the replay buffer as any other."""
     from hybridlane.experiments.checks import env_seed
     from hybridlane.experiments.record import record_batch
 
-    cfg = with_overrides(tiny, ["train.baseline_share=0.5", "agent.epsilon_start=0.5"])
+    cfg = with_overrides(tiny, ["train.baseline_share=0.5", "agent.epsilon_start=0.5",
+                                f"train.baseline_controller={demonstrator}"])
     rows = scalars(train(cfg, 1, "mpdqn", 2, tmp_path / "r", episodes=8, progress=False))
     assert [r["baseline_episode"] for r in rows] == ["1", "1", "0", "0"] * 2
     env_cfg = train_module.training_env_config(cfg)
-    controller = MobilIdmController(env_cfg)
+    controller = train_module.DEMONSTRATORS[demonstrator](env_cfg)
     controller.decision_steps = cfg.dynamics.decision_steps
     driven = [i for i, r in enumerate(rows) if r["baseline_episode"] == "1"]
     tables = record_batch(env_cfg, 1, controller, [env_seed(2, i) for i in driven], [True] * len(driven))
@@ -409,6 +411,15 @@ def test_baseline_share_drives_its_slots_by_mobil_idm(tiny, tmp_path):
         assert int(rows[i]["length"]) == np.count_nonzero(np.isfinite(table.columns["reward_total"][ego]))
     assert {r["return"] for r in rows if r["baseline_episode"] == "0"}.isdisjoint(rows[i]["return"] for i in driven)
     assert int(rows[-1]["transitions"]) == sum(int(r["length"]) for r in rows)
+
+
+def test_scripted_pass_demonstrator_refuses_scenario_3(tiny, tmp_path):
+    """The scripted pass makes one change to lane 2: a run of scenario 3 that would use it stops before training."""
+    for share in ("train.baseline_share=0.5", "refine.baseline_share=0.5"):
+        cfg = with_overrides(tiny, [share, "train.baseline_controller=scripted-pass"])
+        with pytest.raises(UsageError, match="scenarios 1, 2, 4, not 3"):
+            train(cfg, 3, "mpdqn", 0, tmp_path / "r", episodes=2, progress=False)
+        assert not (tmp_path / "r").exists()
 
 
 def test_baseline_filter_keeps_the_episodes_that_pass_criteria_1_and_3(tiny, tmp_path, monkeypatch):

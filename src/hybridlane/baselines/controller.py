@@ -38,6 +38,16 @@ from hybridlane.sim.actions import CHANGE_LEFT, CHANGE_RIGHT, KEEP_LANE
 STATE_KEYS = ("x", "y", "vx", "vy", "lane")
 
 
+def last_state(info: dict) -> dict[str, np.ndarray]:
+    """The current state of ``info["vehicles"]`` (its last row) as one environment of ``act_batch``:
+    ``t`` [1] and ``x, y, vx, vy, lane`` [1, N]."""
+    veh = info["vehicles"]
+    current = {"t": np.asarray(veh["t"], float).reshape(-1)[-1:]}
+    for key in STATE_KEYS:
+        current[key] = np.atleast_2d(np.asarray(veh[key]))[-1:]
+    return current
+
+
 class MobilIdmController:
     """MOBIL lane decisions, IDM car following and a quintic lane-change trajectory.
 
@@ -74,11 +84,7 @@ class MobilIdmController:
     # -- acting ------------------------------------------------------------------------------
     def act(self, obs: np.ndarray, info: dict) -> tuple[int, np.ndarray]:
         """The action for the state of the last ``reset``/``step`` (``info["vehicles"]``, last row)."""
-        veh = info["vehicles"]
-        current = {"t": np.asarray(veh["t"], float).reshape(-1)[-1:]}
-        for key in STATE_KEYS:
-            current[key] = np.atleast_2d(np.asarray(veh[key]))[-1:]
-        k, params = self.act_batch(np.asarray(obs)[None], current)
+        k, params = self.act_batch(np.asarray(obs)[None], last_state(info))
         return int(k[0]), params[0]
 
     def act_batch(self, obs: np.ndarray | None, vehicles: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from hybridlane.config.agent import AgentConfig, CurriculumConfig, RefineConfig, TrainConfig
-from hybridlane.config.baseline import BaselineConfig
+from hybridlane.config.baseline import BaselineConfig, ScriptedPassConfig
 from hybridlane.config.env import (
     DynamicsConfig,
     EpisodeConfig,
@@ -38,7 +38,8 @@ from hybridlane.config.fields import ConfigError, check_value, param, section
 
 __all__ = [
     "AgentConfig", "BaselineConfig", "Config", "ConfigError", "CurriculumConfig", "DynamicsConfig", "EpisodeConfig",
-    "ObservationConfig", "PRESETS", "RefineConfig", "RewardConfig", "RewardWeights", "RoadConfig", "TrafficConfig", "TrainConfig",
+    "ObservationConfig", "PRESETS", "RefineConfig", "RewardConfig", "RewardWeights", "RoadConfig", "ScriptedPassConfig",
+    "TrafficConfig", "TrainConfig",
     "load_config", "param", "preset", "section", "to_dict", "to_flat_dict", "to_toml", "with_overrides",
 ]
 
@@ -52,6 +53,7 @@ class Config:
     observation: ObservationConfig = section(ObservationConfig)
     traffic: TrafficConfig = section(TrafficConfig)
     baseline: BaselineConfig = section(BaselineConfig)
+    scripted_pass: ScriptedPassConfig = section(ScriptedPassConfig)
     agent: AgentConfig = section(AgentConfig)
     train: TrainConfig = section(TrainConfig)
     refine: RefineConfig = section(RefineConfig)
@@ -240,6 +242,9 @@ def _check_consistency(cfg: Config) -> None:
     if tc.baseline_filter != "none" and not (tc.baseline_share or refine.baseline_share):
         raise ConfigError("train.baseline_filter needs train.baseline_share or refine.baseline_share above 0 (it "
                           "filters the episodes those shares drive)")
+    if tc.baseline_controller != "mobil-idm" and not (tc.baseline_share or refine.baseline_share):
+        raise ConfigError("train.baseline_controller needs train.baseline_share or refine.baseline_share above 0 "
+                          "(it drives the episodes those shares give it)")
     if refine.inverse_ttc_threshold_first and refine.inverse_ttc_stages < 2:
         raise ConfigError("refine.inverse_ttc_threshold_first needs refine.inverse_ttc_stages of 2 or more")
     if refine.section_end_penalty and not obs.section_end:

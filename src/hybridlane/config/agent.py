@@ -148,15 +148,21 @@ class TrainConfig:
     baseline_share: float = param(
         0.0, "", "ours (as demonstrations in DQfD, Hester et al. 2018, without its margin loss; "
         "docs/research-log.md, session 28)", lo=0.0, hi=1.0,
-        doc="this share of each round's training episodes is driven by MOBIL+IDM (its action held for the "
+        doc="this share of each round's training episodes is driven by baseline_controller (its action held for the "
             "decision step) instead of the networks, and its transitions are stored as the agent's: off-policy "
             "data of a patient pass that the learned manoeuvre does not explore; the checks, the exam and the "
             "evaluation are the networks' alone; 0 = none",
     )
+    baseline_controller: str = param(
+        "mobil-idm", "", "ours (docs/research-log.md, session 29)", choices=("mobil-idm", "scripted-pass"),
+        doc="who drives baseline_share's episodes: mobil-idm = the Sec. 4.2 baseline; scripted-pass = the "
+            "scripted patient pass (baselines/scripted_pass.py, config.scripted_pass; scenarios 1, 2 and 4), "
+            "which passes V2 and never lingers"
+    )
     baseline_filter: str = param(
         "none", "", "ours (docs/research-log.md, session 28)", choices=("none", "criteria"),
-        doc="which of baseline_share's MOBIL+IDM episodes reach the replay buffer: none = every one; criteria = "
-            "those without a collision or exit whose longest spell off the ideal lane, counted at the "
+        doc="which of baseline_share's episodes (baseline_controller's) reach the replay buffer: none = every one; "
+            "criteria = those without a collision or exit whose longest spell off the ideal lane, counted at the "
             "decisions, is at most criterion 3's 15 s (MOBIL+IDM waits longer on some starts), stored as "
             "they end",
     )

@@ -57,3 +57,78 @@ class BaselineConfig:
         1.0, "1/s", "ours", lo=0.0,
         doc="feedback on the lateral speed error (with the position gain: damping ratio ~0.7)",
     )
+
+
+@dataclass(frozen=True)
+class ScriptedPassConfig:
+    """The scripted patient pass (baselines/scripted_pass.py): a demonstrator for the training
+    (``train.baseline_controller``) and a reference controller for scenarios 1, 2 and 4. Not in the
+    paper. The defaults are the most balanced plan of a random search over these fields on
+    perturbed starts of scenario 2, the evaluation's and twice as wide, other than the evaluation's
+    seeds (``tools/tune_scripted_pass.py``, docs/research-log.md, session 29)."""
+
+    pass_speed_margin: float = param(
+        2.7689, "m/s", "ours (tools/tune_scripted_pass.py)", lo=0.0,
+        doc="the speed over V2's while the ego passes it",
+    )
+    pass_acceleration: float = param(
+        0.8579, "m/s^2", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
+        doc="the longitudinal acceleration's bound while passing",
+    )
+    pass_distance: float = param(
+        18.8774, "m", "ours (tools/tune_scripted_pass.py)", lo=0.0,
+        doc="the ego this far ahead of V2 (centre to centre; behind it, when it lets V2 by) ends the pass: from then "
+            "on it follows lane 2's leader",
+    )
+    speed_gain: float = param(
+        0.6727, "1/s", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
+        doc="a_y = speed_gain (v_ref - v_y), before the bounds",
+    )
+    follow_gain: float = param(
+        0.1265, "1/s", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
+        doc="v_ref = v_L + follow_gain (dy_L - d_s - tau v_L) behind lane 2's leader L: the time gap tau of "
+            "Eq. 15-16 at rest, and a closing speed over the gap (Eq. 30's longitudinal case) below follow_gain",
+    )
+    follow_acceleration: float = param(
+        0.3505, "m/s^2", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
+        doc="the longitudinal acceleration's bound after the pass",
+    )
+    origin_gain: float = param(
+        0.1192, "1/s", "ours (tools/tune_scripted_pass.py)", lo=0.0,
+        doc="while within delta_1 of lane 1's centre, v_ref <= v_V1 + origin_gain (dy_V1 - d_s): a closing speed "
+            "on lane 1's leader V1 over the gap below origin_gain",
+    )
+    jerk: float = param(
+        1.4431, "m/s^3", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
+        doc="the rate limit of the longitudinal command",
+    )
+    creep_gain: float = param(
+        0.1154, "1/s", "ours (tools/tune_scripted_pass.py)", lo=0.0,
+        doc="beside V2, the ego creeps towards lane 2 at v_x = creep_gain (|dx_V2| - delta_1): a lateral inverse "
+            "TTC to V2 (Eq. 30) below creep_gain, stopping where Eq. 30's longitudinal case to V2 would begin",
+    )
+    move_distance: float = param(
+        14.5352, "m", "ours (tools/tune_scripted_pass.py; at least reward.delta_2)", lo=0.0,
+        doc="the ego this far ahead of V2 (or behind it) starts the move to lane 2's centre (V2 is then past Eq. 30's "
+            "lateral case)",
+    )
+    lateral_speed: float = param(
+        1.0, "m/s", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
+        doc="the lateral speed's bound of the move (dynamics.lateral_speed_max bounds it too)",
+    )
+    lateral_acceleration: float = param(
+        0.2608, "m/s^2", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
+        doc="the lateral acceleration's bound (dynamics.lateral_accel_bound bounds it too)",
+    )
+    lateral_braking_share: float = param(
+        0.7, "", "ours", lo=0.0, lo_open=True, hi=1.0,
+        doc="the move brakes onto the centre with this share of lateral_acceleration, leaving the rest to the "
+            "speed tracking",
+    )
+    lateral_position_gain: float = param(
+        0.8, "1/s", "ours", lo=0.0, lo_open=True,
+        doc="near the centre the move's speed target is this times the distance to it",
+    )
+    lateral_speed_gain: float = param(
+        3.0, "1/s", "ours", lo=0.0, lo_open=True, doc="a_x = lateral_speed_gain (v_x,ref - v_x), before the bounds",
+    )

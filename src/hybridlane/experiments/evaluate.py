@@ -43,8 +43,9 @@ from hybridlane.experiments import UsageError
 from hybridlane.experiments.metrics import METRIC_NAMES, episode_metrics, lane_changes
 from hybridlane.experiments.record import EpisodeTable, record_batch, record_episode, supports_batch, write_csv_rows
 
-HELP = "evaluate MOBIL+IDM or a trained policy on a scenario: unperturbed + N perturbed episodes"
-BUILTIN_CONTROLLERS = ("mobil-idm",)
+HELP = "evaluate MOBIL+IDM, the scripted pass or a trained policy on a scenario: unperturbed + N perturbed episodes"
+SCRIPTED_PASS = "scripted-pass"
+BUILTIN_CONTROLLERS = ("mobil-idm", SCRIPTED_PASS)
 SCENARIOS = (1, 2, 3, 4)
 FLAG_COUNTS = {"collisions": "collision", "boundary_exits": "boundary_exit", "end_of_section": "end_of_section"}
 
@@ -62,13 +63,23 @@ class EvaluationResult:
 
 # -- controllers ---------------------------------------------------------------------------------
 def make_controller(spec: str, scenario: int, config: Config):
-    """``mobil-idm`` (the Sec. 4.2 baseline, built for ``config``), or any spec
+    """``mobil-idm`` (the Sec. 4.2 baseline, built for ``config``), ``scripted-pass`` (the scripted
+    patient pass of baselines/scripted_pass.py, scenarios 1, 2 and 4), or any spec
     ``hybridlane.agents.load_policy`` takes (run directory, checkpoint, ``pretrained:sN``).
     A run directory with refine stages gives its final policy (``final_policy``)."""
     if spec == "mobil-idm":
         from hybridlane.baselines import MobilIdmController
 
         return MobilIdmController(config)
+    if spec == SCRIPTED_PASS:
+        from hybridlane.experiments.train import SCRIPTED_PASS_SCENARIOS
+
+        if scenario not in SCRIPTED_PASS_SCENARIOS:
+            raise UsageError(f"{SCRIPTED_PASS} makes one change to lane 2: scenarios "
+                             f"{', '.join(map(str, SCRIPTED_PASS_SCENARIOS))}, not {scenario}")
+        from hybridlane.baselines import ScriptedPassController
+
+        return ScriptedPassController(config)
     return _load_policy(final_policy(spec))
 
 
@@ -352,7 +363,8 @@ def _json_safe(value: Any) -> Any:
 
 # -- command line --------------------------------------------------------------------------------
 def add_arguments(parser) -> None:
-    parser.add_argument("--controller", metavar="NAME", help="a built-in controller: mobil-idm (Sec. 4.2)")
+    parser.add_argument("--controller", metavar="NAME", help="a built-in controller: mobil-idm (Sec. 4.2) or "
+                        "scripted-pass (ours: a scripted patient pass, scenarios 1, 2 and 4)")
     parser.add_argument("--policy", metavar="SPEC", help="a trained policy: run directory, checkpoint, pretrained:sN or pretrained:sN-paper")
     parser.add_argument("--scenario", metavar="N", help="1-4 (Table 3); a policy's own scenario by default")
     parser.add_argument("--episodes", metavar="N", default="100", help="perturbed episodes (default 100)")
@@ -375,7 +387,7 @@ def _int(name: str, text: Any) -> int:
 
 def run(args) -> int:
     if (args.controller is None) == (args.policy is None):
-        raise UsageError("give exactly one of --controller mobil-idm or --policy SPEC")
+        raise UsageError("give exactly one of --controller NAME or --policy SPEC")
     if args.controller is not None and args.controller not in BUILTIN_CONTROLLERS:
         raise UsageError(f"unknown controller {args.controller!r} (built in: {', '.join(BUILTIN_CONTROLLERS)}; "
                          "use --policy SPEC for a trained one)")

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from hybridlane.baselines import MobilIdmController
+from hybridlane.baselines import MobilIdmController, ScriptedPassController
 from hybridlane.config import Config, ConfigError, load_config, to_flat_dict, to_toml, with_overrides
 from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
@@ -78,6 +78,9 @@ RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkp
                     "train.init_policy", "train.exam_tolerance", "train.exam_floor"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
 ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+# train.baseline_controller: who drives train.baseline_share's episodes
+DEMONSTRATORS = {"mobil-idm": MobilIdmController, "scripted-pass": ScriptedPassController}
+SCRIPTED_PASS_SCENARIOS = (1, 2, 4)  # the scripted pass makes one change to lane 2
 
 
 # ---------------------------------------------------------------------------
@@ -148,7 +151,7 @@ def draw_failed_starts(pool: list[int], fresh: list[int], n_active: int, share: 
 
 
 def baseline_slots(n_active: int, num_envs: int, share: float) -> np.ndarray:
-    """train.baseline_share: which of a round's slots MOBIL+IDM drives, the first round(share x n_active)
+    """train.baseline_share: which of a round's slots the demonstrator drives, the first round(share x n_active)
     (the replayed failed starts take the last active slots)."""
     return np.arange(num_envs) < int(round(share * n_active))
 
@@ -279,6 +282,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     if not isinstance(seed, int) or seed < 0:
         raise UsageError(f"seed must be a non-negative integer, got {seed!r}")
     cfg = dataclasses.replace(config, agent=dataclasses.replace(config.agent, algo=algo))
+    if (cfg.train.baseline_controller == "scripted-pass" and scenario not in SCRIPTED_PASS_SCENARIOS
+            and max(cfg.train.baseline_share, cfg.refine.baseline_share) > 0):
+        raise UsageError(f"train.baseline_controller = 'scripted-pass' makes one change to lane 2: scenarios "
+                         f"{', '.join(map(str, SCRIPTED_PASS_SCENARIOS))}, not {scenario}")
     total_episodes = episode_budget(cfg, scenario) if episodes is None else int(episodes)
     if total_episodes < 1:
         raise UsageError(f"episodes must be at least 1, got {total_episodes}")
@@ -363,7 +370,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     e = tc.num_envs
     replay_failed = tc.failed_start_share > 0  # train.failed_start_share: judge each training start
     track_ends = replay_failed and tc.failed_start_test == "episode"  # that test reads each episode's end
-    mobil_idm = MobilIdmController(training_env_config(cfg)) if tc.baseline_share > 0 else None
+    demonstrator = DEMONSTRATORS[tc.baseline_controller](training_env_config(cfg)) if tc.baseline_share > 0 else None
     low, high = parameter_bounds(cfg.dynamics)
     env = LaneChangeVectorEnv(e, scenario, training_env_config(cfg))
     act_key = jax.random.fold_in(jax.random.key(seed), 1)
@@ -495,9 +502,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 failed_starts, [env_seed(seed, ep0 + i) for i in range(e)], n_active, tc.failed_start_share,
                 np.random.default_rng([seed, 3, ep0]))
             obs, _ = env.reset(seed=starts, options=options)
-            driven = baseline_slots(n_active, e, tc.baseline_share)  # train.baseline_share: MOBIL+IDM's slots
+            driven = baseline_slots(n_active, e, tc.baseline_share)  # train.baseline_share: the demonstrator's slots
             if driven.any():
-                mobil_idm.reset_batch(e)
+                demonstrator.reset_batch(e)
             held = driven if tc.baseline_filter == "criteria" else np.zeros(e, bool)  # stored as their episodes end
             held_rows: list[dict] = []
             spell, longest = np.zeros(e), np.zeros(e)  # s off the ideal lane at the decisions (criterion 3)
@@ -515,7 +522,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 counters["vstep"] += 1
                 k, x = np.asarray(k), np.asarray(x)
                 if driven.any():  # its transitions are stored as the agent's (off-policy data)
-                    k, x = baseline_actions(k, x, *mobil_idm.act_batch(obs, vehicle_state(env.sim)), driven, low, high)
+                    k, x = baseline_actions(k, x, *demonstrator.act_batch(obs, vehicle_state(env.sim)), driven, low, high)
                 if held.any():
                     spell = np.where(env.sim.lanes[:, 0] != env.sim.ideal_lanes, spell + decision_s, 0.0)
                     longest = np.maximum(longest, spell)
@@ -560,7 +567,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                         counters["pending"] -= k_calls
             counters["episode"] = ep0 + n_active
             kept = held & ~flags["collision"] & ~flags["boundary_exit"] & (longest <= LINGER_LIMIT_S)
-            for chunk in held_rows:  # train.baseline_filter: MOBIL+IDM's episodes that passed criteria 1 and 3
+            for chunk in held_rows:  # train.baseline_filter: the demonstrator's episodes that passed criteria 1 and 3
                 mask = kept[chunk.pop("slot")]
                 buffer.add(**{key: v[mask] for key, v in chunk.items()})
                 counters["transitions"] += int(mask.sum())
@@ -597,7 +604,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                     **{f"{d[0]}_weight": counters[f"{d[0]}_weight"] for d in duals},
                     **({"start_seed": starts[i], "replayed_start": int(replayed[i]), "start_failed": int(failed[i])}
                        if replay_failed else {}),
-                    **({"baseline_episode": int(driven[i])} if mobil_idm is not None else {}),
+                    **({"baseline_episode": int(driven[i])} if demonstrator is not None else {}),
                     **({"baseline_kept": int(kept[i] or not held[i])} if tc.baseline_filter == "criteria" else {}),
                     **_greedy_columns(greedy if i == n_active - 1 else None),
                 }
