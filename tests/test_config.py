@@ -75,6 +75,7 @@ def test_to_toml_round_trip(tmp_path):
         ({"refine": {"section_end_penalty": -300.0}}, "refine.section_end_penalty needs observation.section_end"),
         ({"train": {"baseline_filter": "criteria"}}, "train.baseline_filter needs train.baseline_share"),
         ({"train": {"baseline_controller": "scripted-pass"}}, "train.baseline_controller needs train.baseline_share"),
+        ({"train": {"baseline_share_decay": 0.5}}, "train.baseline_share_decay needs train.baseline_share"),
     ],
 )
 def test_bad_values_name_the_field(data, message):

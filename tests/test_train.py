@@ -413,6 +413,16 @@ def test_baseline_share_drives_its_slots_by_the_demonstrator(tiny, tmp_path, dem
     assert int(rows[-1]["transitions"]) == sum(int(r["length"]) for r in rows)
 
 
+def test_baseline_share_decay_lowers_the_share_round_by_round(tiny, tmp_path):
+    """train.baseline_share_decay: the share falls linearly from baseline_share at the first episode to 0
+    at that fraction of the run (here 1.0 -> 0 at episode 8 of 16, rounds of 4: 4, 2, 0 and 0 driven)."""
+    cfg = with_overrides(tiny, ["train.baseline_share=1.0", "train.baseline_share_decay=0.5"])
+    assert cfg.train.num_envs == 4
+    rows = scalars(train(cfg, 1, "mpdqn", 0, tmp_path / "r", episodes=16, progress=False))
+    assert [int(r["baseline_episode"]) for r in rows] == [1, 1, 1, 1, 1, 1, 0, 0] + [0] * 8
+    assert train_module.baseline_share_at(cfg.train, 6, 16) == pytest.approx(1.0 - 6 / 8)
+
+
 def test_scripted_pass_demonstrator_refuses_scenario_3(tiny, tmp_path):
     """The scripted pass makes one change to lane 2: a run of scenario 3 that would use it stops before training."""
     for share in ("train.baseline_share=0.5", "refine.baseline_share=0.5"):

@@ -242,6 +242,9 @@ def _check_consistency(cfg: Config) -> None:
     if tc.baseline_filter != "none" and not (tc.baseline_share or refine.baseline_share):
         raise ConfigError("train.baseline_filter needs train.baseline_share or refine.baseline_share above 0 (it "
                           "filters the episodes those shares drive)")
+    if tc.baseline_share_decay and not (tc.baseline_share or refine.baseline_share):
+        raise ConfigError("train.baseline_share_decay needs train.baseline_share or refine.baseline_share above 0 "
+                          "(it lowers those shares)")
     if tc.baseline_controller != "mobil-idm" and not (tc.baseline_share or refine.baseline_share):
         raise ConfigError("train.baseline_controller needs train.baseline_share or refine.baseline_share above 0 "
                           "(it drives the episodes those shares give it)")

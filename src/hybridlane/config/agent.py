@@ -153,6 +153,12 @@ class TrainConfig:
             "data of a patient pass that the learned manoeuvre does not explore; the checks, the exam and the "
             "evaluation are the networks' alone; 0 = none",
     )
+    baseline_share_decay: float = param(
+        0.0, "", "ours (the guide's share falls over training, as in jump-start RL, Uchendu et al. 2023; "
+        "docs/research-log.md, session 29)", lo=0.0, hi=1.0,
+        doc="baseline_share falls linearly from its value at the run's first episode to 0 at this fraction of the "
+            "run's episodes (a refine stage's own), so the run ends on the networks' own episodes; 0 = a constant share",
+    )
     baseline_controller: str = param(
         "mobil-idm", "", "ours (docs/research-log.md, session 29)", choices=("mobil-idm", "scripted-pass"),
         doc="who drives baseline_share's episodes: mobil-idm = the Sec. 4.2 baseline; scripted-pass = the "

@@ -150,6 +150,14 @@ def draw_failed_starts(pool: list[int], fresh: list[int], n_active: int, share: 
     return starts, replayed, [x for j, x in enumerate(pool) if j not in picks]
 
 
+def baseline_share_at(tc, episode: int, total_episodes: int) -> float:
+    """train.baseline_share at a round's first episode: constant, or with train.baseline_share_decay falling
+    linearly to 0 at that fraction of the run's episodes."""
+    if tc.baseline_share_decay == 0:
+        return tc.baseline_share
+    return tc.baseline_share * max(0.0, 1.0 - episode / (tc.baseline_share_decay * total_episodes))
+
+
 def baseline_slots(n_active: int, num_envs: int, share: float) -> np.ndarray:
     """train.baseline_share: which of a round's slots the demonstrator drives, the first round(share x n_active)
     (the replayed failed starts take the last active slots)."""
@@ -502,7 +510,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 failed_starts, [env_seed(seed, ep0 + i) for i in range(e)], n_active, tc.failed_start_share,
                 np.random.default_rng([seed, 3, ep0]))
             obs, _ = env.reset(seed=starts, options=options)
-            driven = baseline_slots(n_active, e, tc.baseline_share)  # train.baseline_share: the demonstrator's slots
+            share = baseline_share_at(tc, ep0, total_episodes)
+            driven = baseline_slots(n_active, e, share)  # train.baseline_share: the demonstrator's slots
             if driven.any():
                 demonstrator.reset_batch(e)
             held = driven if tc.baseline_filter == "criteria" else np.zeros(e, bool)  # stored as their episodes end
