@@ -76,6 +76,7 @@ def test_to_toml_round_trip(tmp_path):
         ({"train": {"baseline_filter": "criteria"}}, "train.baseline_filter needs train.baseline_share"),
         ({"train": {"baseline_controller": "scripted-pass"}}, "train.baseline_controller needs train.baseline_share"),
         ({"train": {"baseline_share_decay": 0.5}}, "train.baseline_share_decay needs train.baseline_share"),
+        ({"agent": {"demonstration_weight": 1.0}}, "agent.demonstration_weight needs train.baseline_share"),
     ],
 )
 def test_bad_values_name_the_field(data, message):

@@ -23,6 +23,8 @@ enable_compilation_cache()  # the compiled agent functions survive between test 
 def make(algo: str = "pdqn", **agent) -> PDQN:
     """One agent per algorithm for the whole module: its compiled functions are reused."""
     cfg = preset("default")
+    if agent.get("demonstration_weight"):  # the cloning needs demonstrations to clone (a consistency rule)
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, baseline_share=0.5))
     cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, algo=algo, **agent))
     return build_agent(cfg)
 
@@ -346,3 +348,53 @@ def test_anchor_holds_the_actor_near_its_start():
         moved = agent.actor_net.apply(state.actor, obs / agent.obs_scale) - agent.actor_net.apply(anchor.actor, obs / agent.obs_scale)
         drift[lam] = float(jnp.mean(moved ** 2))
     assert drift[50.0] < 0.25 * drift[0.0]
+
+
+@pytest.mark.parametrize("algo", ["pdqn", "mpdqn"])
+def test_demonstration_term_clones_the_demonstrated_rows_the_critic_rates_higher(algo):
+    """lambda_D x Nair et al.'s Q-filtered behaviour cloning: over the rows marked ``demo`` where
+    Q(s, k_D, x_D) > Q(s, k_D, x_kD(s)), the mean ||u_kD(s) - u_D||^2, u_D = x_D mapped into [-1, 1]."""
+    lam = 3.0
+    agent, plain = make(algo, demonstration_weight=lam), make(algo)
+    state = agent.init(jax.random.PRNGKey(6))
+    rng = np.random.default_rng(7)
+    batch = random_batch(rng, 64)
+    low, high = np.asarray(agent.low), np.asarray(agent.high)
+    batch["params"] = rng.uniform(low, high, size=(64, 3, 2)).astype(np.float32)  # within each k's range
+    batch["demo"] = (np.arange(64) < 40).astype(np.float32)
+    obs, k, x_d = batch["obs"], batch["k"], batch["params"]
+    u = np.asarray(agent.actor_net.apply(state.actor, obs / agent.obs_scale))
+    rows = np.arange(64)
+    x_own = x_d.copy()
+    x_own[rows, k] = np.asarray(agent.to_ranges(u))[rows, k]
+    better = np.asarray(agent.q_taken(state.critic, obs, x_d, k)) > np.asarray(agent.q_taken(state.critic, obs, x_own, k))
+    mask = batch["demo"] * better
+    assert 0 < mask.sum() < 40  # the filter keeps some demonstrated rows and drops others
+    u_d = 2.0 * (x_d[rows, k] - low[k]) / (high[k] - low[k]) - 1.0
+    expected = np.sum(mask * np.sum((u[rows, k] - u_d) ** 2, axis=1)) / mask.sum()
+    got = agent.actor_loss(state.actor, state.critic, batch) - plain.actor_loss(state.actor, state.critic, batch)
+    assert float(got) == pytest.approx(lam * expected, rel=1e-4)
+    # no demonstrated rows, or demonstrations equal to the actor's own commands: nothing to clone
+    assert float(agent.demonstration_loss(u, state.critic, {**batch, "demo": np.zeros(64, np.float32)})) == 0.0
+    assert float(agent.demonstration_loss(u, state.critic, {**batch, "params": x_own})) == 0.0
+
+
+def test_demonstration_term_moves_the_actor_towards_the_demonstrations():
+    """With the critic at rest (learning rate 0), only Eq. 27 and the cloning move the actor: lambda_D > 0
+    brings the demonstrated k's command nearer the demonstrations than Eq. 27 alone does."""
+    rng = np.random.default_rng(8)
+    batch = random_batch(rng, 64)
+    batch["k"] = np.full(64, 2, np.int32)
+    batch["params"] = np.tile(np.array([[-0.2, -2.0], [0.0, 0.5], [0.2, 2.5]], np.float32), (64, 1, 1))
+    batch["demo"] = np.ones(64, np.float32)
+    err = {}
+    for lam in (0.0, 10.0):
+        agent = make("mpdqn", demonstration_weight=lam, actor_lr=1e-3, critic_lr=0.0) if lam else make(
+            "mpdqn", actor_lr=1e-3, critic_lr=0.0)
+        state = agent.init(jax.random.PRNGKey(9))
+        for _ in range(100):
+            b = batch if lam else {key: v for key, v in batch.items() if key != "demo"}
+            state, _ = agent.update(state, b)
+        x = np.asarray(agent.parameters(state.actor, batch["obs"]))[:, 2]
+        err[lam] = float(np.mean((x - batch["params"][:, 2]) ** 2))
+    assert err[10.0] < 0.5 * err[0.0]

@@ -423,6 +423,21 @@ def test_baseline_share_decay_lowers_the_share_round_by_round(tiny, tmp_path):
     assert train_module.baseline_share_at(cfg.train, 6, 16) == pytest.approx(1.0 - 6 / 8)
 
 
+def test_demonstration_weight_marks_the_demonstrated_transitions(tiny, tmp_path):
+    """agent.demonstration_weight: the replay buffer marks each demonstrator's transition (``demo`` = 1) and
+    no other, so the cloning term sees exactly train.baseline_share's episodes."""
+    from hybridlane.agents.checkpoint import CHECKPOINT_FORMAT, read_msgpack
+
+    cfg = with_overrides(tiny, ["train.baseline_share=0.5", "agent.demonstration_weight=1.0",
+                                "train.baseline_controller=scripted-pass"])
+    rows = scalars(train(cfg, 1, "mpdqn", 2, tmp_path / "r", episodes=8, progress=False))
+    replay = read_msgpack(tmp_path / "r" / "checkpoint.msgpack", CHECKPOINT_FORMAT)["replay"]
+    demo = np.asarray(replay["demo"])
+    assert demo.sum() == sum(int(r["length"]) for r in rows if r["baseline_episode"] == "1") > 0
+    assert len(demo) == sum(int(r["length"]) for r in rows) and set(np.unique(demo)) == {0.0, 1.0}
+    assert float(rows[-1]["actor_loss"]) == float(rows[-1]["actor_loss"])  # updates ran (not NaN)
+
+
 def test_scripted_pass_demonstrator_refuses_scenario_3(tiny, tmp_path):
     """The scripted pass makes one change to lane 2: a run of scenario 3 that would use it stops before training."""
     for share in ("train.baseline_share=0.5", "refine.baseline_share=0.5"):

@@ -257,7 +257,23 @@ class PDQN:
         if anchor is not None and self.cfg.anchor_weight > 0:
             u_0 = self.actor_net.apply(anchor.actor, obs / self.obs_scale)
             loss = loss + self.cfg.anchor_weight * jnp.mean(jnp.sum((u - u_0) ** 2, axis=(-2, -1)))
+        if self.cfg.demonstration_weight > 0:  # a Python branch: lambda_D = 0 compiles Eq. 27 alone
+            loss = loss + self.cfg.demonstration_weight * self.demonstration_loss(u, critic_params, batch)
         return loss
+
+    def demonstration_loss(self, u: jax.Array, critic_params, batch: dict) -> jax.Array:
+        """Nair et al. 2018's behaviour cloning with its Q-filter, on the batch's demonstrated rows (``demo``):
+        mean over the rows where Q(s, k_D, x_D) > Q(s, k_D, x_kD(s)) of ||u_kD(s) - u_D||^2, with k_D and x_D
+        the stored k and its parameters, u the actor's [-1, 1] output and u_D = x_D in that scale."""
+        k, x_d = jnp.asarray(batch["k"]), jnp.asarray(batch["params"])
+        taken = jax.nn.one_hot(k, NUM_DECISIONS, dtype=u.dtype)[:, :, None]  # [B, 3, 1]: the demonstrated k's row
+        rows = jnp.sum(taken * u, axis=1)  # u_kD(s) [B, 2]
+        u_d = jnp.sum(taken * (2.0 * (x_d - self.low) / (self.high - self.low) - 1.0), axis=1)  # to_ranges inverted
+        critic = jax.lax.stop_gradient(critic_params)
+        x_own = jnp.where(taken > 0, self.to_ranges(jax.lax.stop_gradient(u)), x_d)  # the actor's x_kD(s) in row k_D
+        better = self.q_taken(critic, batch["obs"], x_d, k) > self.q_taken(critic, batch["obs"], x_own, k)
+        weight = batch["demo"] * better
+        return jnp.sum(weight * jnp.sum((rows - u_d) ** 2, axis=-1)) / jnp.maximum(jnp.sum(weight), 1.0)
 
     # -- one update (Algorithm 1, lines 10-14), then K of them in one call ----
     def update(self, state: TrainState, batch: dict, anchor: Anchor | None = None) -> tuple[TrainState, dict]:

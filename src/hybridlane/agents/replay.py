@@ -6,6 +6,8 @@ training reward (scaled, Sec. 3) and ``terminated`` says not to bootstrap (a
 truncated step is stored with ``terminated = 0`` and its true last observation as s').
 With ``cost_dim`` > 0 a row also holds ``costs``: the unweighted sums of the reward terms whose
 weights training adapts (``train.comfort_target``), so a batch can be priced at the current weights.
+With ``demonstrations`` a row also holds ``demo``: 1 for a demonstrator's transition
+(``train.baseline_share``), 0 for the networks' (``agent.demonstration_weight`` clones the former).
 Sampling takes an explicit ``numpy.random.Generator`` so that a run's batches are a
 pure function of its seed and update counter (exact resume).
 """
@@ -17,7 +19,7 @@ import numpy as np
 
 class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int = 24, num_decisions: int = 3, param_dim: int = 2,
-                 cost_dim: int = 0):
+                 cost_dim: int = 0, demonstrations: bool = False):
         if capacity < 1:
             raise ValueError(f"replay capacity must be at least 1, got {capacity}")
         self.capacity = capacity
@@ -31,6 +33,8 @@ class ReplayBuffer:
         }
         if cost_dim:
             self.data["costs"] = np.zeros((capacity, cost_dim), np.float32)
+        if demonstrations:
+            self.data["demo"] = np.zeros(capacity, np.float32)
         self.pos = 0  # next row to write
         self.size = 0  # rows filled
 

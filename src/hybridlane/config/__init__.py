@@ -242,6 +242,9 @@ def _check_consistency(cfg: Config) -> None:
     if tc.baseline_filter != "none" and not (tc.baseline_share or refine.baseline_share):
         raise ConfigError("train.baseline_filter needs train.baseline_share or refine.baseline_share above 0 (it "
                           "filters the episodes those shares drive)")
+    if cfg.agent.demonstration_weight and not (tc.baseline_share or refine.baseline_share):
+        raise ConfigError("agent.demonstration_weight needs train.baseline_share or refine.baseline_share above 0 "
+                          "(it clones the demonstrations those shares store)")
     if tc.baseline_share_decay and not (tc.baseline_share or refine.baseline_share):
         raise ConfigError("train.baseline_share_decay needs train.baseline_share or refine.baseline_share above 0 "
                           "(it lowers those shares)")

@@ -87,6 +87,14 @@ class AgentConfig:
             "the [-1, 1] output of train.init_policy's actor, so that fine-tuning moves the start's commands only "
             "where the critic pays for it; needs train.init_policy; 0 = Eq. 27",
     )
+    demonstration_weight: float = param(
+        0.0, "", "ours: the behaviour-cloning loss with a Q-filter of Nair et al. 2018 (demonstrations in DDPG); "
+        "the paper has none (docs/research-log.md, session 29)", lo=0.0,
+        doc="lambda_D: the actor loss (Eq. 27) plus lambda_D x the mean, over the batch's demonstrated transitions "
+            "(train.baseline_share's) where Q(s, k_D, x_D) > Q(s, k_D, x_kD(s)), of ||u_kD(s) - u_D||^2: the actor's "
+            "[-1, 1] command for the demonstrated k moves towards the demonstrator's only where the critic rates "
+            "the demonstrator's higher; needs a baseline share; 0 = Eq. 27",
+    )
     anchor_k_weight: float = param(
         0.0, "", "ours: DQfD's large-margin loss (Hester et al. 2018); the paper has none", lo=0.0,
         doc="mu: the critic loss (Eq. 26) plus mu x mean [max_k (Q(s, k, x_k) + m [k != k_0]) - Q(s, k_0, x_k0)], "

@@ -319,7 +319,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     check_sum: dict[str, Any] = {"episodes": [], "actor": None, "critic": None}
     failed_starts: list[int] = []  # train.failed_start_share: the env seeds of failed training starts, latest last
     duals = dual_terms(cfg)  # train.comfort_target, inverse_ttc_target, time_gap_target: weights the checks adapt
-    buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg), cost_dim=len(duals))
+    demonstrations = cfg.agent.demonstration_weight > 0  # agent.demonstration_weight: the replay marks them
+    buffer = ReplayBuffer(cfg.agent.replay_size, observation_size(cfg), cost_dim=len(duals),
+                          demonstrations=demonstrations)
     counters = {"episode": 0, "vstep": 0, "update_calls": 0, "pending": 0.0, "transitions": 0,
                 **{f"{term}_weight": floor for term, _, floor, _ in duals}}
     if resume:
@@ -540,8 +542,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 if "_final_obs" in info:  # same-step autoreset: the ended episodes' true last observation
                     final = np.where(info["_final_obs"][:, None], info["final_obs"], obs_next)
                 costs = {"costs": np.stack([info["reward_terms"][d[0]] for d in duals], 1)} if duals else {}
+                demo = {"demo": driven.astype(np.float32)} if demonstrations else {}
                 step_rows = dict(obs=obs, k=k, params=x, reward=(info["reward_total"] * scale).astype(np.float32),
-                                 next_obs=final, terminated=terminated.astype(np.float32), **costs)
+                                 next_obs=final, terminated=terminated.astype(np.float32), **costs, **demo)
                 stored = alive & ~held
                 buffer.add(**{key: v[stored] for key, v in step_rows.items()})
                 if held.any():
