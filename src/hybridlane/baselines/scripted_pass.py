@@ -12,7 +12,7 @@ commands, with Table 3's V2 (index 2) the vehicle to pass and lane 2 the target 
 
 - **Longitudinal.** A speed target ``v_ref`` tracked with gain ``speed_gain``, capped at
   ``pass_acceleration`` until the ego is ``pass_distance`` ahead of V2 and at
-  ``follow_acceleration`` after, and rate-limited by ``jerk``:
+  ``follow_acceleration`` after, and changed by at most ``jerk x dt`` per call:
   - passing: ``v_V2 + pass_speed_margin``;
   - then following lane 2's leader L: ``v_L + follow_gain (dy_L - d_s - tau v_L)``, whose
     fixed point is the time gap ``tau`` of Eq. 15-16 (centre to centre) and whose closing

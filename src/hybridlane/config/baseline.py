@@ -100,7 +100,9 @@ class ScriptedPassConfig:
     )
     jerk: float = param(
         1.4431, "m/s^3", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
-        doc="the rate limit of the longitudinal command",
+        doc="the rate limit of the longitudinal command: it changes by at most jerk x dynamics.dt per call (held "
+            "for several physics steps, as a demonstrator's is, that is a lower rate in time; the defaults were "
+            "tuned so)",
     )
     creep_gain: float = param(
         0.1154, "1/s", "ours (tools/tune_scripted_pass.py)", lo=0.0,
