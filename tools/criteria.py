@@ -3,7 +3,7 @@
     python tools/criteria.py POLICY --scenario N [--episodes 100] [--seed 1000] [--misses 20]
 
 POLICY is anything ``hybridlane evaluate --policy`` takes (a run directory, a checkpoint,
-``pretrained:sN``). Both controllers run the unperturbed episode and the same N perturbed
+``pretrained:sN``), or ``scripted-pass`` (the scripted patient pass, baselines/scripted_pass.py). Both controllers run the unperturbed episode and the same N perturbed
 ones under the policy's own config (as ``hybridlane evaluate --policy``); prints a markdown
 table: per criterion, the episodes that pass, whether it holds, and the numbers; then the episodes that
 miss any of criteria 1-5 and how (``--misses N`` rows at most). MOBIL+IDM runs
@@ -22,7 +22,7 @@ from hybridlane.experiments.evaluate import evaluate, make_controller, reference
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("policy", metavar="POLICY", help="run directory, checkpoint or pretrained:sN")
+    parser.add_argument("policy", metavar="POLICY", help="run directory, checkpoint, pretrained:sN or scripted-pass")
     parser.add_argument("--scenario", type=int, required=True, choices=(1, 2, 3, 4))
     parser.add_argument("--episodes", type=int, default=100, help="perturbed episodes (default 100)")
     parser.add_argument("--seed", type=int, default=1000, help="seed of the episodes' starts (default 1000)")
