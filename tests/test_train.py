@@ -439,12 +439,16 @@ def test_demonstration_weight_marks_the_demonstrated_transitions(tiny, tmp_path)
 
 
 def test_scripted_pass_demonstrator_refuses_scenario_3(tiny, tmp_path):
-    """The scripted pass makes one change to lane 2: a run of scenario 3 that would use it stops before training."""
+    """The scripted pass makes one change to lane 2: a run of scenario 3 that would use it stops before any
+    training, its curriculum's scenario-1 source included (train_and_refine, as the command line runs it)."""
+    from hybridlane.experiments.refine import train_and_refine
+
     for share in ("train.baseline_share=0.5", "refine.baseline_share=0.5"):
         cfg = with_overrides(tiny, [share, "train.baseline_controller=scripted-pass"])
-        with pytest.raises(UsageError, match="scenarios 1, 2, 4, not 3"):
-            train(cfg, 3, "mpdqn", 0, tmp_path / "r", episodes=2, progress=False)
-        assert not (tmp_path / "r").exists()
+        for run in (train, train_and_refine):
+            with pytest.raises(UsageError, match="scenarios 1, 2, 4, not 3"):
+                run(cfg, 3, "mpdqn", 0, tmp_path / "r", episodes=2, progress=False)
+            assert not (tmp_path / "r").exists()
 
 
 def test_baseline_filter_keeps_the_episodes_that_pass_criteria_1_and_3(tiny, tmp_path, monkeypatch):

@@ -18,7 +18,7 @@ from hybridlane.config import Config, to_toml
 from hybridlane.experiments import UsageError
 from hybridlane.experiments.checks import EXAM_NAME
 from hybridlane.experiments.train import (
-    curriculum_source, discard_unstarted, episode_budget, refuse_a_held_run, run_finished, train,
+    check_demonstrator, curriculum_source, discard_unstarted, episode_budget, refuse_a_held_run, run_finished, train,
 )
 
 
@@ -141,6 +141,7 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     from hybridlane.agents.checkpoint import CHECKPOINT_NAME
     from hybridlane.config import RefineConfig
 
+    check_demonstrator(config, scenario)  # before a curriculum's source trains, not after
     total = episode_budget(config, scenario) if episodes is None else int(episodes)
     run_dir = Path(out_dir)
     source = curriculum_source(config, scenario)

@@ -150,6 +150,15 @@ def draw_failed_starts(pool: list[int], fresh: list[int], n_active: int, share: 
     return starts, replayed, [x for j, x in enumerate(pool) if j not in picks]
 
 
+def check_demonstrator(cfg: Config, scenario: int) -> None:
+    """A UsageError before any training when train.baseline_controller cannot drive ``scenario``'s episodes
+    (the scripted pass makes one change to lane 2)."""
+    if (cfg.train.baseline_controller == "scripted-pass" and scenario not in SCRIPTED_PASS_SCENARIOS
+            and max(cfg.train.baseline_share, cfg.refine.baseline_share) > 0):
+        raise UsageError(f"train.baseline_controller = 'scripted-pass' makes one change to lane 2: scenarios "
+                         f"{', '.join(map(str, SCRIPTED_PASS_SCENARIOS))}, not {scenario}")
+
+
 def baseline_share_at(tc, episode: int, total_episodes: int) -> float:
     """train.baseline_share at a round's first episode: constant, or with train.baseline_share_decay falling
     linearly to 0 at that fraction of the run's episodes."""
@@ -290,10 +299,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     if not isinstance(seed, int) or seed < 0:
         raise UsageError(f"seed must be a non-negative integer, got {seed!r}")
     cfg = dataclasses.replace(config, agent=dataclasses.replace(config.agent, algo=algo))
-    if (cfg.train.baseline_controller == "scripted-pass" and scenario not in SCRIPTED_PASS_SCENARIOS
-            and max(cfg.train.baseline_share, cfg.refine.baseline_share) > 0):
-        raise UsageError(f"train.baseline_controller = 'scripted-pass' makes one change to lane 2: scenarios "
-                         f"{', '.join(map(str, SCRIPTED_PASS_SCENARIOS))}, not {scenario}")
+    check_demonstrator(cfg, scenario)
     total_episodes = episode_budget(cfg, scenario) if episodes is None else int(episodes)
     if total_episodes < 1:
         raise UsageError(f"episodes must be at least 1, got {total_episodes}")
