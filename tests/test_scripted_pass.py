@@ -111,9 +111,9 @@ def test_it_passes_v2_without_lingering_and_below_mobil_idm(cfg, decision_steps)
     episode, and mean C and mean max inverse TTC below MOBIL+IDM's on the same starts."""
     seeds = episode_seeds(3000, 20)
     perturb = [False] + [True] * 20
-    ctrl = ScriptedPassController(with_overrides(cfg, [f"dynamics.decision_steps={decision_steps}"]))
-    ctrl.decision_steps = decision_steps
     own = with_overrides(cfg, [f"dynamics.decision_steps={decision_steps}"])
+    ctrl = ScriptedPassController(own)
+    ctrl.decision_steps = decision_steps
     tables = record_batch(own, 2, ctrl, seeds, perturb)
     every_step = with_overrides(cfg, ["dynamics.decision_steps=1"])  # MOBIL+IDM as the evaluation runs it
     base = record_batch(every_step, 2, MobilIdmController(every_step), seeds, perturb)

@@ -11,11 +11,11 @@ from hybridlane.baselines.mobil import (
     mobil_incentive,
     nearest_in_lane,
 )
-from hybridlane.baselines.scripted_pass import ScriptedPassController
+from hybridlane.baselines.scripted_pass import ScriptedPassController, unsupported_scenario
 from hybridlane.baselines.trajectory import QuinticLaneChange, quintic_duration, quintic_profile
 
 __all__ = [
     "IDMParams", "MobilIdmController", "QuinticLaneChange", "ScriptedPassController", "desired_gap", "equilibrium_gap",
     "idm_acceleration", "lane_change_accelerations", "mobil_decision", "mobil_incentive",
-    "nearest_in_lane", "quintic_duration", "quintic_profile",
+    "nearest_in_lane", "quintic_duration", "quintic_profile", "unsupported_scenario",
 ]

@@ -49,6 +49,14 @@ from hybridlane.sim.actions import CHANGE_LEFT, CHANGE_RIGHT, KEEP_LANE
 
 ORIGIN_LANE, TARGET_LANE = 1, 2  # the one-change scenarios: from lane 1 to lane 2 (Table 3)
 PASSED_VEHICLE = 2  # Table 3's V2: in lane 2, level with the ego at t = 0, in every scenario
+SCENARIOS = (1, 2, 4)  # the scenarios of that one change (scenario 3 expects two)
+
+
+def unsupported_scenario(scenario: int) -> str | None:
+    """Why the scripted pass cannot drive ``scenario`` (a message), or None when it can."""
+    if scenario in SCENARIOS:
+        return None
+    return f"the scripted pass makes one change to lane 2: scenarios {', '.join(map(str, SCENARIOS))}, not {scenario}"
 
 
 class ScriptedPassController:

@@ -72,13 +72,10 @@ def make_controller(spec: str, scenario: int, config: Config):
 
         return MobilIdmController(config)
     if spec == SCRIPTED_PASS:
-        from hybridlane.experiments.train import SCRIPTED_PASS_SCENARIOS
+        from hybridlane.baselines import ScriptedPassController, unsupported_scenario
 
-        if scenario not in SCRIPTED_PASS_SCENARIOS:
-            raise UsageError(f"{SCRIPTED_PASS} makes one change to lane 2: scenarios "
-                             f"{', '.join(map(str, SCRIPTED_PASS_SCENARIOS))}, not {scenario}")
-        from hybridlane.baselines import ScriptedPassController
-
+        if (why := unsupported_scenario(scenario)) is not None:
+            raise UsageError(why)
         return ScriptedPassController(config)
     return _load_policy(final_policy(spec))
 

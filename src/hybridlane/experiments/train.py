@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from hybridlane.baselines import MobilIdmController, ScriptedPassController
+from hybridlane.baselines import MobilIdmController, ScriptedPassController, unsupported_scenario
 from hybridlane.config import Config, ConfigError, load_config, to_flat_dict, to_toml, with_overrides
 from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
@@ -80,7 +80,6 @@ RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkp
 ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 # train.baseline_controller: who drives train.baseline_share's episodes
 DEMONSTRATORS = {"mobil-idm": MobilIdmController, "scripted-pass": ScriptedPassController}
-SCRIPTED_PASS_SCENARIOS = (1, 2, 4)  # the scripted pass makes one change to lane 2
 
 
 # ---------------------------------------------------------------------------
@@ -153,10 +152,9 @@ def draw_failed_starts(pool: list[int], fresh: list[int], n_active: int, share: 
 def check_demonstrator(cfg: Config, scenario: int) -> None:
     """A UsageError before any training when train.baseline_controller cannot drive ``scenario``'s episodes
     (the scripted pass makes one change to lane 2)."""
-    if (cfg.train.baseline_controller == "scripted-pass" and scenario not in SCRIPTED_PASS_SCENARIOS
-            and max(cfg.train.baseline_share, cfg.refine.baseline_share) > 0):
-        raise UsageError(f"train.baseline_controller = 'scripted-pass' makes one change to lane 2: scenarios "
-                         f"{', '.join(map(str, SCRIPTED_PASS_SCENARIOS))}, not {scenario}")
+    if (cfg.train.baseline_controller == "scripted-pass" and max(cfg.train.baseline_share, cfg.refine.baseline_share) > 0
+            and (why := unsupported_scenario(scenario)) is not None):
+        raise UsageError(f"train.baseline_controller: {why}")
 
 
 def baseline_share_at(tc, episode: int, total_episodes: int) -> float:
