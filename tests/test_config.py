@@ -51,7 +51,9 @@ def test_toml_file_overrides_its_preset(tmp_path):
 
 
 def test_to_toml_round_trip(tmp_path):
-    cfg = with_overrides(preset("default"), ["reward.weights.car_following=0.7", "episode.max_time=90"])
+    cfg = with_overrides(preset("default"), ["reward.weights.car_following=0.7", "episode.max_time=90",
+                                             'refine.stage_set=["comfort:reward.tau=1.5", "comfort:dynamics.dt=0.05"]'])
+    assert cfg.refine.stage_set == ("comfort:reward.tau=1.5", "comfort:dynamics.dt=0.05")  # a list, held as a tuple
     path = tmp_path / "exact.toml"
     path.write_text(to_toml(cfg))
     assert load_config(path) == cfg
@@ -77,6 +79,8 @@ def test_to_toml_round_trip(tmp_path):
         ({"train": {"baseline_controller": "scripted-pass"}}, "train.baseline_controller needs train.baseline_share"),
         ({"train": {"baseline_share_decay": 0.5}}, "train.baseline_share_decay needs train.baseline_share"),
         ({"agent": {"demonstration_weight": 1.0}}, "agent.demonstration_weight needs train.baseline_share"),
+        ({"refine": {"stage_set": "comfort:reward.tau=2"}}, "refine.stage_set: expected a list of strings"),
+        ({"refine": {"stage_set": ["comfort:reward.tau=2", 3]}}, "refine.stage_set: expected a list of strings"),
     ],
 )
 def test_bad_values_name_the_field(data, message):

@@ -1051,6 +1051,53 @@ def test_inverse_ttc_stages_step_the_threshold_down_geometrically(tiny, tmp_path
     assert len(scalars(final)) == 2
 
 
+def test_refine_stage_set_gives_one_stage_its_settings(tiny, tmp_path):
+    """refine.stage_set: each "STAGE:section.field=value" changes that stage's config alone, after the
+    stage's own settings (here its exam tolerance); the stage trains with it, a resumed chain keeps it; an
+    entry naming no stage, a field the chain sets or a bad assignment is a one-line ConfigError."""
+    from hybridlane.config import ConfigError
+    from hybridlane.experiments.refine import refine_stages, train_and_refine, training_done
+
+    entries = ['refine.stage_set=["inverse-ttc-2:reward.weights.time_gap=3.5", "inverse-ttc-2:train.exam_tolerance=7", '
+               '"inverse-ttc-1:agent.smoothness_temporal=0.25"]']
+    base = with_overrides(tiny, ["refine.inverse_ttc_episodes=2", "refine.inverse_ttc_last_repeats=1",
+                                 "refine.exam_tolerance=1"])
+    cfg = with_overrides(base, entries)
+    (_, plain_1, _), (_, plain_2, _) = refine_stages(base)
+    (_, first, _), (_, second, _) = refine_stages(cfg)
+    assert second.reward.weights.time_gap == 3.5 and second.train.exam_tolerance == 7
+    assert first.agent.smoothness_temporal == 0.25 and first.train.exam_tolerance == 1
+    assert (first.reward.weights.time_gap, second.agent.smoothness_temporal) == (
+        plain_1.reward.weights.time_gap, plain_2.agent.smoothness_temporal) == (0.0, 0.0)
+    assert with_overrides(second, ["reward.weights.time_gap=0", "train.exam_tolerance=1"]) == plain_2
+    out = tmp_path / "run"
+    train_and_refine(cfg, 1, "mpdqn", 5, out, episodes=2, progress=False)
+    stored = load_config(out / "refine-inverse-ttc-2" / "config.toml")
+    assert stored.reward.weights.time_gap == 3.5 and stored.train.init_policy == str(out / "refine-inverse-ttc-1")
+    assert load_config(out / "config.toml").refine.stage_set == cfg.refine.stage_set  # a tuple, read back
+    assert training_done(cfg, 1, out, 2)
+    with pytest.raises(UsageError, match="agent.smoothness_temporal"):  # the finished stage trained with it
+        train_and_refine(base, 1, "mpdqn", 5, out, episodes=2, resume=True, progress=False)
+    for entry, message in [
+        ("inverse-ttc-3:reward.tau=2", "names no stage of this chain .* inverse-ttc-1, inverse-ttc-2"),
+        ("reward.tau=2", "names no stage"),
+        ("inverse-ttc-1:train.init_policy=x", "sets train.init_policy, which the chain sets itself"),
+        ("inverse-ttc-1:refine.exam_tolerance=2", "sets refine.exam_tolerance, which the chain sets itself"),
+        ("inverse-ttc-2:reward.foo=1", "stage inverse-ttc-2: unknown config key 'reward.foo'"),
+        ("inverse-ttc-2:agent.demonstration_weight=1", "stage inverse-ttc-2: agent.demonstration_weight needs"),
+    ]:
+        with pytest.raises(ConfigError, match=message):
+            refine_stages(with_overrides(base, [f'refine.stage_set=["{entry}"]']))
+    with pytest.raises(ConfigError, match="refine.stage_set: expected a list of strings"):
+        with_overrides(base, ["refine.stage_set=inverse-ttc-1:reward.tau=2"])
+    # a stage's demonstrator is checked before anything trains
+    demo = with_overrides(base, ['refine.stage_set=["inverse-ttc-1:train.baseline_share=0.5", '
+                                 '"inverse-ttc-1:train.baseline_controller=scripted-pass"]'])
+    with pytest.raises(UsageError, match="scenarios 1, 2, 4, not 3"):
+        train_and_refine(demo, 3, "mpdqn", 0, tmp_path / "r3", episodes=2, progress=False)
+    assert not (tmp_path / "r3").exists()
+
+
 def test_exam_tolerance_over_chain_floors_the_later_stages_exams(tiny, tmp_path):
     """refine.exam_tolerance_over = chain: the stages after the first hold their exams with train.exam_floor
     = the first stage's start's exam successes minus the tolerance (the same exam starts in every stage)."""

@@ -96,6 +96,8 @@ def _format_value(value: Any) -> str:
         return f'`"{value}"`'
     if isinstance(value, float):
         return f"`{value:g}`"
+    if isinstance(value, tuple):  # a list of strings, as TOML writes it
+        return "`[" + ", ".join(f'"{v}"' for v in value) + "]`"
     return f"`{value}`"
 
 
@@ -114,6 +116,8 @@ def _format_range(meta: dict[str, Any]) -> str:
 
 
 def _type_name(annotation: Any) -> str:
+    if str(annotation) == "tuple[str, ...]":
+        return "list[str]"  # a TOML array of strings (held as a tuple)
     return annotation.__name__ if isinstance(annotation, type) else str(annotation)
 
 

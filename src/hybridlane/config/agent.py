@@ -444,6 +444,14 @@ class RefineConfig:
             "n times the tolerance; chain: the stages after the first also keep no candidate below the first "
             "stage's start's exam successes minus the tolerance (train.exam_floor)",
     )
+    stage_set: tuple[str, ...] = param(
+        (), "", "ours (docs/research-log.md, session 30)",
+        doc="settings of single stages, each \"STAGE:section.field=value\" (STAGE as its directory is named "
+            "without refine-: comfort, inverse-ttc, inverse-ttc-2, ...) applied last to that stage's config, as "
+            "--set applies to a run's: the stages of one chain may need different settings (session 29's "
+            "scenario-2 chain demonstrates in its first hinge stage and not in its second); not refine.*, "
+            "curriculum.* or train.init_policy and train.exam_floor, which the chain sets; [] = none",
+    )
 
 
 @dataclass(frozen=True)

@@ -49,7 +49,11 @@ def check_value(name: str, value: Any, field: dataclasses.Field, annotation: Any
     meta = field.metadata
     kind = annotation if isinstance(annotation, type) else None
     if kind is None:  # annotations are strings under `from __future__ import annotations`
-        kind = {"float": float, "int": int, "bool": bool, "str": str}.get(str(annotation))
+        kind = {"float": float, "int": int, "bool": bool, "str": str, "tuple[str, ...]": tuple}.get(str(annotation))
+    if kind is tuple:  # a list of strings (a TOML array); stored as a tuple, as a frozen config must be
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"{name}: expected a list of strings, got {value!r}")
+        return tuple(value)
     if kind is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{name}: expected true or false, got {value!r}")

@@ -29,7 +29,8 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     ``refine.exam_episodes``, ``exam_candidates``, ``exam_average_from``, ``policy_average_rate``,
     ``baseline_share`` and ``smoothness_temporal`` when set, the stage's reward weights (and, in the inverse-TTC stage, margins,
     R3's and R4's scales, R4's slope, the section-end charge, the training starts' perturbation scale and
-    the safety filter), ``refine.last_exam_tolerance`` in the last stage when set, and no stages of its own;
+    the safety filter), ``refine.last_exam_tolerance`` in the last stage when set, ``refine.stage_set``'s
+    settings last (``with_stage_set``), and no stages of its own;
     ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
     inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``
     (``refine.inverse_ttc_last_repeats`` adds stages at the last threshold)."""
@@ -75,7 +76,37 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         name, last, n = stages[-1]
         stages[-1] = (name, dataclasses.replace(last, train=dataclasses.replace(
             last.train, exam_tolerance=r.last_exam_tolerance)), n)
-    return stages
+    return with_stage_set(stages, r.stage_set)
+
+
+CHAIN_SET = ("train.init_policy", "train.exam_floor")  # _stage_chain sets them in each stage
+
+
+def with_stage_set(stages: list[tuple[str, Config, int]], entries: tuple[str, ...]) -> list[tuple[str, Config, int]]:
+    """``refine.stage_set``: each ``STAGE:section.field=value`` applied (``with_overrides``) to the config of
+    the stage so named; an entry naming no stage of the chain, or a field the chain sets, is a ConfigError."""
+    from hybridlane.config import ConfigError, with_overrides
+
+    names = [name for name, _, _ in stages]
+    assignments: dict[str, list[str]] = {name: [] for name in names}
+    for entry in entries:
+        name, sep, assignment = entry.partition(":")
+        key = assignment.partition("=")[0].strip()
+        if not sep or name.strip() not in assignments:
+            raise ConfigError(f"refine.stage_set: {entry!r} names no stage of this chain (expected "
+                              f"STAGE:section.field=value, STAGE one of: {', '.join(names) or 'none'})")
+        if key.startswith(("refine.", "curriculum.")) or key in CHAIN_SET:
+            raise ConfigError(f"refine.stage_set: {entry!r} sets {key}, which the chain sets itself")
+        assignments[name.strip()].append(assignment)
+    out = []
+    for name, cfg, n in stages:
+        if assignments[name]:
+            try:
+                cfg = with_overrides(cfg, assignments[name])
+            except ConfigError as err:
+                raise ConfigError(f"refine.stage_set, stage {name}: {err}") from None
+        out.append((name, cfg, n))
+    return out
 
 
 def hinge_thresholds(refine) -> list[float]:
@@ -142,6 +173,8 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     from hybridlane.config import RefineConfig
 
     check_demonstrator(config, scenario)  # before a curriculum's source trains, not after
+    for _, stage_cfg, _ in refine_stages(config):  # and each stage's (refine.stage_set may set one)
+        check_demonstrator(stage_cfg, scenario)
     total = episode_budget(config, scenario) if episodes is None else int(episodes)
     run_dir = Path(out_dir)
     source = curriculum_source(config, scenario)
