@@ -17,12 +17,12 @@ from hybridlane.sim.actions import CHANGE_RIGHT, KEEP_LANE
 LANE_1, LANE_2 = 1.875, 5.625  # m, the lane centres at the default lane width 3.75 m
 
 
-def vehicles(x, y, vy, lanes, vx=None):
+def vehicles(x, y, vy, lanes, vx=None, ay=None):
     """One environment's state: ego, V1 (lane 1), V2 (lane 2), V3 (lane 1), V4 (lane 2), as Table 3 orders them."""
     n = len(x)
     return {"t": np.zeros(1), "x": np.array([x], float), "y": np.array([y], float),
             "vx": np.zeros((1, n)) if vx is None else np.array([vx], float), "vy": np.array([vy], float),
-            "lane": np.array([lanes], np.int64)}
+            "ay": np.zeros((1, n)) if ay is None else np.array([ay], float), "lane": np.array([lanes], np.int64)}
 
 
 @pytest.fixture
@@ -50,6 +50,48 @@ def test_follows_lane_2s_leader_towards_the_time_gap_tau(cfg):
     at_rest = vehicles(x=[LANE_2, LANE_1, LANE_2, LANE_1, LANE_2], y=[100, 150, 70, 160, 100 + rc.standstill_distance + rc.tau * 6],
                        vy=[6, 5, 5, 6, 6], lanes=[2, 1, 2, 1, 2])
     assert ctrl.act_batch(None, at_rest)[1][0, 1] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_closes_a_long_gap_up_to_follow_speed_max(cfg):
+    """Far behind lane 2's leader the speed target is capped at scripted_pass.follow_speed_max (scenario 4's
+    leaders drive near the free-flow speed), while passing V2 and without a leader at road.free_flow_speed."""
+    cfg = with_overrides(no_jerk_limit(cfg), ["scripted_pass.follow_speed_max=19", "scripted_pass.speed_gain=1",
+                                              "scripted_pass.follow_acceleration=3", "scripted_pass.pass_acceleration=3"])
+    v = cfg.road.free_flow_speed + 2.0  # 17 m/s
+    far = vehicles(x=[LANE_2, LANE_1, LANE_2, LANE_1, LANE_2], y=[100, 150, 70, 300, 300], vy=[v, 5, 5, 12, 12],
+                   lanes=[2, 1, 2, 1, 2])
+    # v_ref = 12 + g (200 - 10 - 24) > 19: capped there, a = 1 x (19 - 17)
+    assert 12 + cfg.scripted_pass.follow_gain * (200 - 10 - 24) > 19
+    assert ScriptedPassController(cfg).act_batch(None, far)[1][0, 1] == pytest.approx(19 - v)
+    no_leader = vehicles(x=[LANE_2, LANE_1, LANE_2, LANE_1, LANE_2], y=[100, 150, 70, 160, 30], vy=[v, 5, 5, 6, 6],
+                         lanes=[2, 1, 2, 1, 2])
+    assert ScriptedPassController(cfg).act_batch(None, no_leader)[1][0, 1] == pytest.approx(-2.0)  # to free flow
+
+
+def test_feeds_an_accelerating_leaders_acceleration_forward(cfg):
+    """scripted_pass.follow_feedforward f: behind a leader accelerating at a_L, v_ref loses f tau a_L (the gap
+    tau v_L grows by tau a_L per second) and the command gains f a_L beyond follow_acceleration; V2's and
+    lane 1's accelerations do not count, and at f = 0 (the default) nor does the leader's."""
+    cfg = no_jerk_limit(cfg)
+    p, rc = cfg.scripted_pass, cfg.reward
+    assert p.follow_feedforward == 0.0
+    state = dict(x=[LANE_2, LANE_1, LANE_2, LANE_1, LANE_2], y=[100, 150, 70, 160, 130], vy=[5, 5, 5, 6, 6],
+                 lanes=[2, 1, 2, 1, 2])
+    plain = ScriptedPassController(cfg).act_batch(None, vehicles(**state))[1]
+    assert np.array_equal(ScriptedPassController(cfg).act_batch(None, vehicles(**state, ay=[0, 0.4, -0.3, 0.2, 0.8]))[1], plain)
+    for f in (0.5, 1.0):
+        fed = with_overrides(cfg, [f"scripted_pass.follow_feedforward={f}"])
+        a = ScriptedPassController(fed).act_batch(None, vehicles(**state, ay=[0, 0.4, -0.3, 0.2, 0.8]))[1]
+        v_ref = 6 - rc.tau * f * 0.8 + p.follow_gain * (30 - rc.standstill_distance - rc.tau * 6)
+        feedback = np.clip(p.speed_gain * (v_ref - 5), -p.follow_acceleration, p.follow_acceleration)
+        assert a[0, 1] == pytest.approx(feedback + f * 0.8)
+        assert a[0, 1] > p.follow_acceleration  # the feed-forward goes beyond the feedback's bound
+        # before the pass is done there is nothing to follow yet
+        before = ScriptedPassController(fed).act_batch(None, vehicles(
+            x=[LANE_1, LANE_1, LANE_2, LANE_1, LANE_2], y=[0, 50, 0, 70, 70], vy=[5, 5, 5, 6, 6], lanes=[1, 1, 2, 1, 2],
+            ay=[0, 0, 0, 0, 0.8]))[1]
+        assert np.array_equal(before, ScriptedPassController(cfg).act_batch(None, vehicles(
+            x=[LANE_1, LANE_1, LANE_2, LANE_1, LANE_2], y=[0, 50, 0, 70, 70], vy=[5, 5, 5, 6, 6], lanes=[1, 1, 2, 1, 2]))[1])
 
 
 def test_passes_v2_creeping_towards_lane_2_with_the_command_rate_limited(cfg):

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hybridlane.config import preset
+from hybridlane.config import preset, with_overrides
 from hybridlane.experiments.criteria import check_criteria, details_table, misses_table
 from hybridlane.experiments.evaluate import evaluate, make_controller, reference_config, trained_config
 
@@ -28,11 +28,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1000, help="seed of the episodes' starts (default 1000)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--misses", type=int, default=20, help="list at most this many missing episodes (default 20)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="change the default config scripted-pass drives under (a run keeps its own)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.seed < 0 or args.misses < 0:
         parser.error("--episodes must be at least 1, --seed and --misses non-negative")
-    policy = make_controller(args.policy, args.scenario, preset("default"))
-    cfg = trained_config(policy, preset("default"))
+    base = with_overrides(preset("default"), args.set)
+    policy = make_controller(args.policy, args.scenario, base)
+    cfg = trained_config(policy, base)
     ref = reference_config(cfg)
     runs = {}
     for name, controller, own in (("policy", policy, cfg), ("mobil-idm", make_controller("mobil-idm", args.scenario, ref), ref)):

@@ -33,11 +33,12 @@ from hybridlane.experiments.evaluate import episode_seeds
 from hybridlane.experiments.record import record_batch
 
 BOX = {  # field -> (low, high)
-    "pass_speed_margin": (1.0, 3.5), "pass_acceleration": (0.2, 1.0), "speed_gain": (0.2, 1.5),
+    "pass_speed_margin": (1.0, 6.0), "pass_acceleration": (0.2, 1.0), "speed_gain": (0.2, 1.5),
     "pass_distance": (14.5, 20.0), "follow_gain": (0.04, 0.2), "origin_gain": (0.03, 0.12),
     "follow_acceleration": (0.1, 1.0), "creep_gain": (0.0, 0.12),
     "move_distance": (14.5, 20.0),
     "lateral_speed": (0.3, 1.0), "lateral_acceleration": (0.05, 0.3), "jerk": (0.1, 1.5),
+    "follow_speed_max": (15.0, 20.0), "follow_feedforward": (0.0, 1.0),  # scenario 4's accelerating leaders
 }
 
 

@@ -35,12 +35,12 @@ from hybridlane.baselines.trajectory import QuinticLaneChange, quintic_duration
 from hybridlane.config import Config
 from hybridlane.sim.actions import CHANGE_LEFT, CHANGE_RIGHT, KEEP_LANE
 
-STATE_KEYS = ("x", "y", "vx", "vy", "lane")
+STATE_KEYS = ("x", "y", "vx", "vy", "ay", "lane")
 
 
 def last_state(info: dict) -> dict[str, np.ndarray]:
     """The current state of ``info["vehicles"]`` (its last row) as one environment of ``act_batch``:
-    ``t`` [1] and ``x, y, vx, vy, lane`` [1, N]."""
+    ``t`` [1] and ``x, y, vx, vy, ay, lane`` [1, N]."""
     veh = info["vehicles"]
     current = {"t": np.asarray(veh["t"], float).reshape(-1)[-1:]}
     for key in STATE_KEYS:

@@ -17,6 +17,8 @@ commands, with Table 3's V2 (index 2) the vehicle to pass and lane 2 the target 
   - then following lane 2's leader L: ``v_L + follow_gain (dy_L - d_s - tau v_L)``, whose
     fixed point is the time gap ``tau`` of Eq. 15-16 (centre to centre) and whose closing
     speed over the gap, the longitudinal inverse TTC of Eq. 30, stays below ``follow_gain``;
+    behind an accelerating leader (scenario 4) ``follow_feedforward`` f feeds L's acceleration
+    ``a_L`` forward, as CACC does: ``v_ref`` loses ``f tau a_L`` and the command gains ``f a_L``;
     ``v_f`` without a leader (scenario 1);
   - while the ego is laterally within ``delta_1`` of lane 1's centre (where Eq. 30 counts
     the longitudinal case to lane 1's leader V1), at most ``v_V1 + origin_gain (dy_V1 - d_s)``.
@@ -90,7 +92,7 @@ class ScriptedPassController:
     def act_batch(self, obs: np.ndarray | None, vehicles: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         cfg, p = self.cfg, self.cfg.scripted_pass
         dyn, road, rc = cfg.dynamics, cfg.road, cfg.reward
-        x, y, vx, vy = (np.asarray(vehicles[key], float) for key in ("x", "y", "vx", "vy"))
+        x, y, vx, vy, ay = (np.asarray(vehicles[key], float) for key in ("x", "y", "vx", "vy", "ay"))
         lanes = np.asarray(vehicles["lane"], np.int64)
         if self.passed.shape[0] != x.shape[0]:
             raise ValueError(f"controller holds {self.passed.shape[0]} environments, got {x.shape[0]}: call reset_batch")
@@ -107,12 +109,17 @@ class ScriptedPassController:
 
         # Longitudinal speed target (m/s).
         leader, v_leader, gap = self._leader(y, vy, lanes, TARGET_LANE)
-        follow = np.where(leader >= 0, v_leader + p.follow_gain * (gap - rc.standstill_distance - rc.tau * v_leader),
-                          road.free_flow_speed)
+        # f a_L behind an accelerating leader: tau v_L grows by tau a_L per second, so the ego runs that
+        # much slower than L and takes L's acceleration besides (0 without a leader or before the pass).
+        a_leader = np.where(self.passed & (leader >= 0), np.take_along_axis(ay, np.maximum(leader, 0)[:, None], 1)[:, 0],
+                            0.0) * p.follow_feedforward
+        follow = np.where(leader >= 0, v_leader - rc.tau * a_leader
+                          + p.follow_gain * (gap - rc.standstill_distance - rc.tau * v_leader), road.free_flow_speed)
         v_ref = np.where(self.passed, follow, vy[:, v2] + np.where(self.behind, -1.0, 1.0) * p.pass_speed_margin)
-        v_ref = np.clip(np.minimum(v_ref, cap), 0.0, road.free_flow_speed)
+        top = np.where(self.passed & (leader >= 0), p.follow_speed_max, road.free_flow_speed)
+        v_ref = np.clip(np.minimum(v_ref, cap), 0.0, top)
         bound = np.where(self.passed, p.follow_acceleration, p.pass_acceleration)
-        a_y = np.clip(p.speed_gain * (v_ref - vy[:, 0]), -bound, bound)
+        a_y = np.clip(p.speed_gain * (v_ref - vy[:, 0]), -bound, bound) + a_leader
         step = p.jerk * dyn.dt
         a_y = np.clip(a_y, self.a_prev - step, self.a_prev + step)
         a_y = np.clip(a_y, -dyn.longitudinal_accel_bound, dyn.longitudinal_accel_bound)

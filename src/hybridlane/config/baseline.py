@@ -91,7 +91,19 @@ class ScriptedPassConfig:
     )
     follow_acceleration: float = param(
         0.3505, "m/s^2", "ours (tools/tune_scripted_pass.py)", lo=0.0, lo_open=True,
-        doc="the longitudinal acceleration's bound after the pass",
+        doc="the longitudinal acceleration's bound after the pass (the feedback's; the feed-forward adds to it)",
+    )
+    follow_speed_max: float = param(
+        15.0, "m/s", "ours (docs/research-log.md, session 30)", lo=0.0, lo_open=True,
+        doc="the speed target's cap behind lane 2's leader (before the pass and without a leader: road.free_flow_speed); "
+            "above the free-flow speed the ego can close a gap on scenario 4's leaders, which speed up to ~14 m/s",
+    )
+    follow_feedforward: float = param(
+        0.0, "", "ours (docs/research-log.md, session 30)", lo=0.0, hi=1.0,
+        doc="f, the share of lane 2's leader's acceleration a_L fed forward behind it (as in CACC): v_ref "
+            "loses f tau a_L, the gap tau v_L grows by while L speeds up, and the command gains f a_L beyond "
+            "follow_acceleration; 1 tracks the time gap of an accelerating leader without lag, 0 = none (the "
+            "leaders of scenarios 1-3 keep their speed, so it acts in scenario 4 alone)",
     )
     origin_gain: float = param(
         0.1192, "1/s", "ours (tools/tune_scripted_pass.py)", lo=0.0,

@@ -217,9 +217,9 @@ def reset_uniforms(seed: int, size: int) -> np.ndarray:
 
 def vehicle_state(sim) -> dict[str, np.ndarray]:
     """What a batched controller's ``act_batch(obs, vehicles)`` reads of a ``Simulation``: the current ``t`` [E]
-    and ``x, y, vx, vy, lane`` [E, N] (views, not copies)."""
+    and ``x, y, vx, vy, ay, lane`` [E, N] (views, not copies)."""
     s = sim.state
-    return {"t": s.t, "x": s.x, "y": s.y, "vx": s.vx, "vy": s.vy, "lane": sim.lanes}
+    return {"t": s.t, "x": s.x, "y": s.y, "vx": s.vx, "vy": s.vy, "ay": s.ay, "lane": sim.lanes}
 
 
 def record_batch(
@@ -230,7 +230,7 @@ def record_batch(
 
     ``controller`` provides ``reset_batch(E)`` and ``act_batch(obs, vehicles) -> (k [E], params [E, 2])``
     with ``obs`` the observations [E, 24] and ``vehicles`` the current ``t`` [E] and
-    ``x, y, vx, vy, lane`` [E, N] (the batched ``act(obs, info)``). Episode i starts
+    ``x, y, vx, vy, ay, lane`` [E, N] (the batched ``act(obs, info)``). Episode i starts
     as ``LaneChangeEnv(scenario, cfg).reset(seed=seeds[i], options={"perturb": perturb[i]})``
     would, and runs until it terminates or is truncated. ``on_done(count)`` is called as
     episodes finish (for a progress bar).
