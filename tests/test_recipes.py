@@ -66,14 +66,16 @@ def test_the_scenario_2_chain():
     chain, best = to_flat_dict(cfg), to_flat_dict(best_cfg)
     assert {k: v for k, v in chain.items() if not k.startswith("refine.") and v != best[k]} == {
         "reward.weights.inverse_ttc": 100.0, "reward.inverse_ttc_threshold": 0.2,
-        "reward.inverse_ttc_delta_1_margin": 0.3, "reward.inverse_ttc_delta_2_margin": 3.0}
+        "reward.inverse_ttc_delta_1_margin": 0.3, "reward.inverse_ttc_delta_2_margin": 3.0,
+        "train.exam_order": "below_first"}
     stages = refine_stages(cfg)
     assert [(name, n) for name, _, n in stages] == [("inverse-ttc-1", 1000), ("inverse-ttc-2", 1000)]
     first, second = (to_flat_dict(s[1]) for s in stages)
     last_of_best = to_flat_dict(refine_stages(best_cfg)[-1][1])  # s1-best's last hinge stage, at 0.08 1/s
     assert {k: v for k, v in first.items() if v != last_of_best[k]} == {
         "train.baseline_share": 0.5, "train.baseline_controller": "scripted-pass", "train.baseline_filter": "criteria",
-        "train.baseline_share_decay": 0.6, "agent.demonstration_weight": 2.0, "train.exam_tolerance": 40}
+        "train.baseline_share_decay": 0.6, "agent.demonstration_weight": 2.0, "train.exam_tolerance": 400,
+        "train.exam_order": "below_first"}
     assert {k: v for k, v in second.items() if v != last_of_best[k]} == {
         "reward.weights.time_gap": 10.0, "reward.time_gap_window": 17.0, "reward.time_gap_tolerance": 0.15,
-        "train.exam_tolerance": 4}
+        "train.exam_tolerance": 4, "train.exam_order": "below_first"}

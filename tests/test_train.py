@@ -302,7 +302,7 @@ def test_exam_average_is_the_mean_of_the_later_checks(tiny, tmp_path, monkeypatc
     plain = train(base, 1, "mpdqn", 7, tmp_path / "plain", episodes=24, progress=False)
     picks = []
 
-    def last(results, tolerance=0, floor=0):  # the exam picks the mean, wherever it ranks
+    def last(results, tolerance=0, floor=0, order="margin"):  # the exam picks the mean, wherever it ranks
         picks.append([r["episode"] for r in results])
         return len(results) - 1
 
@@ -566,6 +566,10 @@ def test_exam_rescores_the_best_checks_and_keeps_its_winner(tiny, tmp_path, monk
     train(tolerant, 1, "mpdqn", 5, run, episodes=24, resume=True, progress=False)
     assert run_finished(tolerant, run, 24) and json_load(run / EXAM_NAME)["exam_tolerance"] == 1
     assert json_load(run / EXAM_NAME)["policy_episode"] == again["policy_episode"]
+    ordered = with_overrides(tolerant, ["train.exam_order=below_first"])  # and another order
+    assert not run_finished(ordered, run, 24)
+    train(ordered, 1, "mpdqn", 5, run, episodes=24, resume=True, progress=False)
+    assert run_finished(ordered, run, 24) and json_load(run / EXAM_NAME)["exam_order"] == "below_first"
     with pytest.raises(UsageError, match="train.exam_episodes"):  # an exam and none do not mix (candidates)
         train(with_overrides(cfg, ["train.exam_episodes=0"]), 1, "mpdqn", 5, run, episodes=24, resume=True,
               progress=False)
@@ -597,6 +601,28 @@ def test_exam_winner_lets_the_margin_decide_within_the_tolerance():
     assert exam_winner(chain, 2) == 2
     assert exam_winner(chain, 2, floor=196) == 1 and exam_winner(chain, 2, floor=197) == 0
     assert exam_winner(chain, 2, floor=250) == 0  # a floor no candidate reaches leaves the best
+
+
+def test_exam_order_below_first_ranks_criterion_6_before_the_margin():
+    """train.exam_order = below_first: among the tied candidates those below MOBIL+IDM (margin < 1) win first,
+    by successes; with none below, the most successes; the order changes nothing without a tolerance."""
+    from hybridlane.experiments.checks import exam_winner
+
+    def row(episode, successes, safe, margin):
+        return {"episode": episode, "exam_score": [successes, safe, -margin, 1.0], "check_score": [21, 21, -margin, 1.0]}
+
+    # runs/s30/C-2's first hinge stage: its start passes 397 of 400 far above MOBIL+IDM, a check 329 below it
+    stage = [row(0, 397, 400, 2.93), row(328, 329, 400, 0.917), row(352, 320, 400, 0.85), row(400, 360, 399, 1.2)]
+    assert exam_winner(stage, 40) == 3  # margin: 400's 1.2 is the smallest among 397 - 40 and up
+    assert exam_winner(stage, 40, order="below_first") == 0  # none tied is below MOBIL+IDM: the most successes
+    assert exam_winner(stage, 80) == 2  # margin: the smallest, 320 successes
+    assert exam_winner(stage, 80, order="below_first") == 1  # below MOBIL+IDM, then the most successes
+    # runs/s30/C-0's first hinge stage (session 29's SPb2-0): 976 passes 382 at 0.979, 1000 378 at 0.91
+    c0 = [row(0, 360, 400, 3.1), row(976, 382, 397, 0.979), row(1000, 378, 398, 0.910)]
+    assert exam_winner(c0, 40) == 2 and exam_winner(c0, 40, order="below_first") == 1
+    assert exam_winner(c0, order="below_first") == exam_winner(c0) == 1  # no tolerance: the most successes
+    above = [row(0, 397, 400, 2.9), row(8, 380, 400, 1.1)]
+    assert exam_winner(above, 40, order="below_first") == 0
 
 
 def test_exam_seeds_are_apart_from_training_and_check_seeds():

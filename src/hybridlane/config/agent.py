@@ -226,6 +226,13 @@ class TrainConfig:
             "best count as tied, and among them the smaller criterion-6 margin wins (a refine stage's aim); 0 = "
             "the most successes win",
     )
+    exam_order: str = param(
+        "margin", "", "ours (docs/research-log.md, session 30)", choices=("margin", "below_first"),
+        doc="with exam_tolerance, the order among the tied candidates: margin = the smaller criterion-6 margin "
+            "first; below_first = the candidates below MOBIL+IDM on both measures (margin < 1) first, then the "
+            "most successes, then the margin: criterion 6 holds or not, so once below MOBIL+IDM criteria 1-5 "
+            "count more than a smaller margin",
+    )
     exam_floor: int = param(
         0, "episodes", "ours (docs/research-log.md, session 9)", lo=0,
         doc="with criteria checks, the exam's winner passes at least this many of its starts when any candidate "

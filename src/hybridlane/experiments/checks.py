@@ -196,13 +196,15 @@ def rank_candidates(candidates: list[dict[str, Any]], keep: int, pinned: int | N
     return kept[:keep - 1] + start if start and keep > 0 else kept
 
 
-def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 0) -> int:
+def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 0, order: str = "margin") -> int:
     """The index of the exam's winner among ``results`` (run_exam's rows): the higher exam score, then the
     higher check score, then the later check. With criteria checks (exam scores (successes, safe, minus
     criterion 6's margin, return)) and ``tolerance`` > 0 (``train.exam_tolerance``), the candidates within
     ``tolerance`` of the best (most successes, then most safe episodes) on both successes and safe
-    episodes count as tied, and among them the smaller margin wins first. With ``floor`` > 0
-    (``train.exam_floor``) only candidates passing at least that many starts are tied, when any does."""
+    episodes count as tied, and among them the smaller margin wins first; with ``order`` = below_first
+    (``train.exam_order``) those below MOBIL+IDM on both measures (margin < 1) win first, by successes,
+    safe episodes, then margin. With ``floor`` > 0 (``train.exam_floor``) only candidates passing at least
+    that many starts are tied, when any does."""
     def key(i: int) -> tuple:
         r = results[i]
         return tuple(r["exam_score"]), tuple(r["check_score"]), r["episode"]
@@ -215,6 +217,8 @@ def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 
     tied = [i for i, r in enumerate(results)
             if r["exam_score"][0] >= max(best_successes - tolerance, floor)
             and r["exam_score"][1] >= best_safe - tolerance]
+    if order == "below_first":  # exam_score[2] is minus the margin: below MOBIL+IDM when above -1
+        return max(tied, key=lambda i: (results[i]["exam_score"][2] > -1.0, key(i)))
     return max(tied, key=lambda i: (results[i]["exam_score"][2], key(i)))
 
 

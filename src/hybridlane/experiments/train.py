@@ -75,7 +75,7 @@ HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 # and a change of train.exam_episodes between two sizes above 0 (the same candidates, another exam);
 # train.exam_tolerance only changes the exam's choice, which a resumed run makes again.
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
-                    "train.init_policy", "train.exam_tolerance", "train.exam_floor"}
+                    "train.init_policy", "train.exam_tolerance", "train.exam_floor", "train.exam_order"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
 ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 # train.baseline_controller: who drives train.baseline_share's episodes
@@ -494,10 +494,11 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 exam_bar.update(1)
         if exam_bar is not None:
             exam_bar.close()
-        winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor)  # lanes checks have no floor or tolerance
+        winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor, tc.exam_order)  # lanes checks: no tolerance
         write_msgpack(policy_path, POLICY_FORMAT, pool[winner]["payload"])
         doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes,
-               "exam_tolerance": tc.exam_tolerance, "exam_floor": tc.exam_floor, "seeds": exam_starts[0],
+               "exam_tolerance": tc.exam_tolerance, "exam_floor": tc.exam_floor, "exam_order": tc.exam_order,
+               "seeds": exam_starts[0],
                "baseline": exam_baseline, "policy_episode": results[winner]["episode"], "candidates": results}
         atomic_write_bytes(run_dir / EXAM_NAME, (json.dumps(doc, indent=2) + "\n").encode())
 
@@ -683,7 +684,8 @@ def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
             exam = json.loads((Path(run_dir) / EXAM_NAME).read_text())
             if not (exam["episodes"] >= episodes and exam["exam_episodes"] == cfg.train.exam_episodes
                     and exam.get("exam_tolerance", 0) == cfg.train.exam_tolerance
-                    and exam.get("exam_floor", 0) == cfg.train.exam_floor):
+                    and exam.get("exam_floor", 0) == cfg.train.exam_floor
+                    and exam.get("exam_order", "margin") == cfg.train.exam_order):
                 return False
         except (OSError, ValueError, KeyError, TypeError):
             return False
