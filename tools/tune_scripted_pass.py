@@ -14,7 +14,8 @@ the episodes pass criteria 1-5 (experiments/criteria.py), then the larger of the
 sampled uniformly in the box; stage 2
 perturbs the best five (Gaussian, 8% of each range) ``--refine`` times. Prints the ten best and the
 best as ``--set scripted_pass.FIELD=VALUE`` lines; the presets' defaults came from this search
-(docs/research-log.md, session 29).
+(docs/research-log.md, session 29), before session 30 widened ``pass_speed_margin`` (3.5 to 6 m/s) and
+added ``follow_speed_max`` and ``follow_feedforward`` for scenario 4's leaders (its best: 8 of 61 starts).
 """
 
 from __future__ import annotations
