@@ -73,7 +73,7 @@ HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 # Fields a resumed run may change: budgets and intervals, and where the networks start (used at the start
 # only). _check_resume also ignores the refine and curriculum sections: they shape the runs around this one,
 # and a change of train.exam_episodes between two sizes above 0 (the same candidates, another exam);
-# train.exam_tolerance only changes the exam's choice, which a resumed run makes again.
+# train.exam_tolerance and train.exam_order only change the exam's choice, which a resumed run makes again.
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
                     "train.init_policy", "train.exam_tolerance", "train.exam_floor", "train.exam_order"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
