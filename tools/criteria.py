@@ -1,6 +1,6 @@
 """Check a policy against the agent issue's criteria (experiments/criteria.py), beside MOBIL+IDM.
 
-    python tools/criteria.py POLICY --scenario N [--episodes 100] [--seed 1000] [--misses 20]
+    python tools/criteria.py POLICY --scenario N [--episodes 100] [--seed 1000] [--misses 20] [--set S.F=V]
 
 POLICY is anything ``hybridlane evaluate --policy`` takes (a run directory, a checkpoint,
 ``pretrained:sN``), or ``scripted-pass`` (the scripted patient pass, baselines/scripted_pass.py). Both controllers run the unperturbed episode and the same N perturbed

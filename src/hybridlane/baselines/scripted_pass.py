@@ -98,7 +98,7 @@ class ScriptedPassController:
             raise ValueError(f"controller holds {self.passed.shape[0]} environments, got {x.shape[0]}: call reset_batch")
         v2 = PASSED_VEHICLE
         ahead_of_v2 = y[:, 0] - y[:, v2]  # m, > 0 once the ego is past V2
-        leader1, v_leader1, gap1 = self._leader(y, vy, lanes, ORIGIN_LANE)
+        leader1, v_leader1, gap1, _ = self._leader(y, vy, ay, lanes, ORIGIN_LANE)
         near_origin = np.abs(x[:, 0] - (ORIGIN_LANE - 0.5) * road.lane_width) < rc.delta_1
         cap = np.where(near_origin & (leader1 >= 0), v_leader1 + p.origin_gain * (gap1 - rc.standstill_distance), np.inf)
         # Passing V2 would close on lane 1's leader faster than origin_gain allows: let V2 by instead.
@@ -108,18 +108,18 @@ class ScriptedPassController:
         self.moving |= np.where(self.behind, -ahead_of_v2, ahead_of_v2) >= p.move_distance
 
         # Longitudinal speed target (m/s).
-        leader, v_leader, gap = self._leader(y, vy, lanes, TARGET_LANE)
+        leader, v_leader, gap, a_leader = self._leader(y, vy, ay, lanes, TARGET_LANE)
+        following = self.passed & (leader >= 0)
         # f a_L behind an accelerating leader: tau v_L grows by tau a_L per second, so the ego runs that
         # much slower than L and takes L's acceleration besides (0 without a leader or before the pass).
-        a_leader = np.where(self.passed & (leader >= 0), np.take_along_axis(ay, np.maximum(leader, 0)[:, None], 1)[:, 0],
-                            0.0) * p.follow_feedforward
-        follow = np.where(leader >= 0, v_leader - rc.tau * a_leader
+        feedforward = np.where(following, a_leader, 0.0) * p.follow_feedforward
+        follow = np.where(leader >= 0, v_leader - rc.tau * feedforward
                           + p.follow_gain * (gap - rc.standstill_distance - rc.tau * v_leader), road.free_flow_speed)
         v_ref = np.where(self.passed, follow, vy[:, v2] + np.where(self.behind, -1.0, 1.0) * p.pass_speed_margin)
-        top = np.where(self.passed & (leader >= 0), p.follow_speed_max, road.free_flow_speed)
+        top = np.where(following, p.follow_speed_max, road.free_flow_speed)
         v_ref = np.clip(np.minimum(v_ref, cap), 0.0, top)
         bound = np.where(self.passed, p.follow_acceleration, p.pass_acceleration)
-        a_y = np.clip(p.speed_gain * (v_ref - vy[:, 0]), -bound, bound) + a_leader
+        a_y = np.clip(p.speed_gain * (v_ref - vy[:, 0]), -bound, bound) + feedforward
         step = p.jerk * dyn.dt
         a_y = np.clip(a_y, self.a_prev - step, self.a_prev + step)
         a_y = np.clip(a_y, -dyn.longitudinal_accel_bound, dyn.longitudinal_accel_bound)
@@ -140,8 +140,10 @@ class ScriptedPassController:
         return k.astype(np.int64), np.stack((a_x, a_y), axis=1)
 
     @staticmethod
-    def _leader(y, vy, lanes, lane: int):
-        """Lane ``lane``'s nearest vehicle ahead of the ego: index (MISSING if none), speed, centre gap dy (m)."""
+    def _leader(y, vy, ay, lanes, lane: int):
+        """Lane ``lane``'s nearest vehicle ahead of the ego: index (MISSING if none), speed, centre gap dy (m),
+        longitudinal acceleration (m/s^2)."""
         leader = nearest_in_lane(y, lanes, y[:, 0], np.full(y.shape[0], lane), ahead=True)
         li = np.maximum(leader, 0)[:, None]
-        return leader, np.take_along_axis(vy, li, 1)[:, 0], np.take_along_axis(y, li, 1)[:, 0] - y[:, 0]
+        vy_l, y_l, ay_l = (np.take_along_axis(a, li, 1)[:, 0] for a in (vy, y, ay))
+        return leader, vy_l, y_l - y[:, 0], ay_l
