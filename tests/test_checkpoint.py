@@ -105,3 +105,36 @@ def test_load_policy_bad_specs(tmp_path):
     bad.write_bytes(b"\x00\x01")
     with pytest.raises(UsageError):
         load_policy(bad)
+
+
+def test_an_ensemble_policy_file_loads_as_the_ensemble_of_its_members(tmp_path):
+    """train.exam_ensemble's policy file (ensemble_payload): every member's networks under ``ensemble``; it
+    loads as Policy.ensemble of them, acts as that ensemble, and a broken member list is a one-line error."""
+    from hybridlane.agents.policy import ensemble_payload
+
+    cfg = preset("default")
+    agent = build_agent(cfg)
+    states = [agent.init(jax.random.key(seed)) for seed in (0, 1, 2)]
+    path = tmp_path / "policy.msgpack"
+    write_msgpack(path, POLICY_FORMAT, ensemble_payload([policy_payload(cfg, s, 2, e) for s, e in zip(states, (40, 0, 32))]))
+    policy = load_policy(path)
+    assert [m.episode for m in policy.members] == [40, 0, 32] and policy.episode == 40 and policy.scenario == 2
+    live = Policy.ensemble([Policy(cfg, s.actor, s.critic) for s in states])
+    obs = np.random.default_rng(1).normal(size=(16, 24)).astype(np.float32)
+    for a, b in zip(policy.act_batch(obs), live.act_batch(obs)):
+        np.testing.assert_array_equal(a, b)
+    single = Policy(cfg, states[0].actor, states[0].critic)
+    assert policy.digest() == live.digest() != single.digest()
+    np.testing.assert_allclose(policy.q_values(obs), np.mean([Policy(cfg, s.actor, s.critic).q_values(obs)
+                                                             for s in states], axis=0), rtol=1e-6)
+    with pytest.raises(ValueError):
+        Policy.ensemble([single])
+    doc = read_msgpack(path, POLICY_FORMAT)
+    bare = {k: v for k, v in doc.items() if k not in ("format", "format_version", "package_version")}
+    first = bare["ensemble"]["0"]  # write_msgpack stores a list as {"0": ..., "1": ...}
+    for broken, message in (({**bare, "ensemble": [first]}, "two or more"),
+                            ({**bare, "ensemble": [first, {"actor": bare["actor"]}]}, "no critic")):
+        write_msgpack(path, POLICY_FORMAT, broken)
+        with pytest.raises(UsageError, match=message) as err:
+            load_policy(path)
+        assert "\n" not in str(err.value)

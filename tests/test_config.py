@@ -81,6 +81,12 @@ def test_to_toml_round_trip(tmp_path):
         ({"agent": {"demonstration_weight": 1.0}}, "agent.demonstration_weight needs train.baseline_share"),
         ({"refine": {"stage_set": "comfort:reward.tau=2"}}, "refine.stage_set: expected a list of strings"),
         ({"refine": {"stage_set": ["comfort:reward.tau=2", 3]}}, "refine.stage_set: expected a list of strings"),
+        ({"train": {"exam_ensemble": 1}}, "train.exam_ensemble must be 0 or at least 2"),
+        ({"refine": {"last_exam_ensemble": 1, "inverse_ttc_episodes": 10}}, "refine.last_exam_ensemble must be 0 or at"),
+        ({"train": {"exam_ensemble": 3, "exam_episodes": 0}}, "train.exam_ensemble needs train.exam_episodes"),
+        ({"train": {"exam_ensemble": 3}, "refine": {"inverse_ttc_episodes": 10}},
+         "a refine stage cannot start from: give the chain's last stage refine.last_exam_ensemble"),
+        ({"refine": {"last_exam_ensemble": 3}}, "refine.last_exam_ensemble needs refine stages and an exam"),
     ],
 )
 def test_bad_values_name_the_field(data, message):

@@ -398,3 +398,25 @@ def test_demonstration_term_moves_the_actor_towards_the_demonstrations():
         x = np.asarray(agent.parameters(state.actor, batch["obs"]))[:, 2]
         err[lam] = float(np.mean((x - batch["params"][:, 2]) ** 2))
     assert err[10.0] < 0.5 * err[0.0]
+
+
+@pytest.mark.parametrize("algo", ["pdqn", "mpdqn"])
+def test_ensemble_greedy_acts_on_the_members_mean_q_and_mean_parameters(algo):
+    """train.exam_ensemble: k = argmax_k (1/M) sum_i Q_i(s, k, x_k^i(s)) and x = (1/M) sum_i x^i(s), each
+    member's Q at its own parameters; one member is the greedy policy itself."""
+    agent = make(algo)
+    members = [agent.init(jax.random.key(seed)) for seed in (0, 1, 2)]
+    obs = jnp.asarray(np.random.default_rng(3).normal(size=(64, 24)).astype(np.float32))
+    stack = lambda trees: jax.tree.map(lambda *a: jnp.stack(a), *trees)  # noqa: E731
+    k, x = agent.ensemble_greedy(stack([m.actor for m in members]), stack([m.critic for m in members]), obs)
+    xs = [np.asarray(agent.parameters(m.actor, obs)) for m in members]
+    qs = [np.asarray(agent.q_values(m.critic, obs, xi)) for m, xi in zip(members, xs)]
+    np.testing.assert_allclose(np.asarray(x), np.mean(xs, axis=0), rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(k), np.argmax(np.mean(qs, axis=0), axis=1))
+    assert not np.array_equal(np.asarray(k), np.argmax(qs[0], axis=1))  # the others' Q change some decisions
+    low, high = np.asarray(agent.low), np.asarray(agent.high)
+    assert np.all((np.asarray(x) >= low - 1e-6) & (np.asarray(x) <= high + 1e-6))
+    k1, x1 = agent.ensemble_greedy(stack([members[0].actor]), stack([members[0].critic]), obs)
+    k0, x0 = agent.greedy(members[0].actor, members[0].critic, obs)
+    np.testing.assert_array_equal(np.asarray(k1), np.asarray(k0))
+    np.testing.assert_allclose(np.asarray(x1), np.asarray(x0), rtol=0, atol=1e-7)

@@ -242,3 +242,5 @@ def test_the_stages_note_names_what_each_exam_kept():
     assert _kept_name({"episode": 0}) == "the start"
     assert _kept_name({"episode": 256}) == "episode 256"
     assert _kept_name({"episode": -1, "average_of": [252, 276]}) == "the mean of the checks from episode 252"
+    assert (_kept_name({"episode": -1003, "members": [976, 0, -1]})
+            == "the ensemble of episode 976, the start, the checks' mean")

@@ -499,6 +499,51 @@ def json_load(path):
     return __import__("json").loads(path.read_text())
 
 
+def test_exam_ensemble_scores_the_best_candidates_together(tiny, tmp_path, monkeypatch):
+    """train.exam_ensemble N: the exam also scores the ensembles of its n best candidates (n = 2..N, episode
+    -1000 - n, their members in exam.json); one that wins is policy.msgpack, an ensemble that acts as its
+    members together and that no run may start from; the training and the single candidates' scores are
+    a run's without it, and another N holds the exam again."""
+    from hybridlane.agents.policy import Policy
+    from hybridlane.experiments.checks import check_score, ensemble_episode, ensemble_members
+    from hybridlane.experiments.train import run_finished
+
+    base = with_overrides(tiny, ["train.keep_best=false", "train.check_episodes=2", "train.check_success=lanes",
+                                 "train.exam_episodes=3", "train.exam_candidates=4"])
+    plain = train(base, 1, "mpdqn", 7, tmp_path / "plain", episodes=16, progress=False)
+    picks = []
+
+    def last(results, tolerance=0, floor=0, order="margin"):  # the exam picks the largest ensemble
+        picks.append(len(results))
+        return len(results) - 1
+
+    monkeypatch.setattr(train_module, "exam_winner", last)
+    cfg = with_overrides(base, ["train.exam_ensemble=3"])
+    run = train(cfg, 1, "mpdqn", 7, tmp_path / "ensemble", episodes=16, progress=False)
+    assert scalars(run) == scalars(plain)
+    exam, exam_plain = json_load(run / EXAM_NAME), json_load(plain / EXAM_NAME)
+    singles = exam_plain["candidates"]
+    assert exam["candidates"][:4] == singles and exam["exam_ensemble"] == 3 and picks == [6]
+    ranked = sorted(singles, key=lambda c: (tuple(c["exam_score"]), tuple(c["check_score"]), c["episode"]),
+                    reverse=True)
+    assert [[singles[i]["episode"] for i in group] for group in ensemble_members(singles, 3)] == [
+        [c["episode"] for c in ranked[:n]] for n in (2, 3)]
+    for row, n in zip(exam["candidates"][4:], (2, 3)):
+        assert row["episode"] == ensemble_episode(n) and row["members"] == [c["episode"] for c in ranked[:n]]
+        members = Policy.ensemble([load_policy(run / "candidates" / f"check-{e:06d}.msgpack") for e in row["members"]])
+        again = [greedy_episode(members, 1, cfg, perturb=True, seed=s) for s in exam["seeds"]]
+        assert list(check_score(again)) == pytest.approx(row["exam_score"])
+    policy = load_policy(run)
+    assert exam["policy_episode"] == ensemble_episode(3) and [m.episode for m in policy.members] == row["members"]
+    obs = np.random.default_rng(0).normal(size=(8, 24)).astype(np.float32)
+    for a, b in zip(policy.act_batch(obs), members.act_batch(obs)):
+        np.testing.assert_array_equal(a, b)
+    assert run_finished(cfg, run, 16) and not run_finished(with_overrides(cfg, ["train.exam_ensemble=2"]), run, 16)
+    with pytest.raises(UsageError, match="cannot be fine-tuned"):
+        train(with_overrides(base, [f"train.init_policy={run}"]), 1, "mpdqn", 7, tmp_path / "from", episodes=4,
+              progress=False)
+
+
 def test_exam_rescores_the_best_checks_and_keeps_its_winner(tiny, tmp_path, monkeypatch):
     """train.exam_episodes: the exam_candidates best checks' policies (by the check score) are kept in
     candidates/; after the last episode each is scored on exam_episodes starts of their own and the best
@@ -1122,6 +1167,25 @@ def test_refine_stage_set_gives_one_stage_its_settings(tiny, tmp_path):
     with pytest.raises(UsageError, match="scenarios 1, 2, 4, not 3"):
         train_and_refine(demo, 3, "mpdqn", 0, tmp_path / "r3", episodes=2, progress=False)
     assert not (tmp_path / "r3").exists()
+
+
+def test_refine_last_exam_ensemble_is_the_last_stages_alone(tiny):
+    """refine.last_exam_ensemble: train.exam_ensemble of the chain's last stage, whose policy is the run's; the
+    other stages' policies are the next one's start, so refine.stage_set may not give them one."""
+    from hybridlane.config import ConfigError
+    from hybridlane.experiments.refine import refine_stages
+
+    base = with_overrides(tiny, ["train.exam_episodes=3", "refine.inverse_ttc_episodes=2",
+                                 "refine.inverse_ttc_last_repeats=1"])
+    cfg = with_overrides(base, ["refine.last_exam_ensemble=3"])
+    assert [stage.train.exam_ensemble for _, stage, _ in refine_stages(cfg)] == [0, 3]
+    assert [stage.train.exam_ensemble for _, stage, _ in refine_stages(base)] == [0, 0]
+    assert [s.train.exam_tolerance for _, s, _ in refine_stages(cfg)] == [s.train.exam_tolerance
+                                                                          for _, s, _ in refine_stages(base)]
+    with pytest.raises(ConfigError, match="train.exam_ensemble in stage inverse-ttc-1, whose policy is the next"):
+        refine_stages(with_overrides(base, ['refine.stage_set=["inverse-ttc-1:train.exam_ensemble=2"]']))
+    last = with_overrides(base, ['refine.stage_set=["inverse-ttc-2:train.exam_ensemble=2"]'])
+    assert [stage.train.exam_ensemble for _, stage, _ in refine_stages(last)] == [0, 2]
 
 
 def test_exam_tolerance_over_chain_floors_the_later_stages_exams(tiny, tmp_path):

@@ -163,6 +163,7 @@ class PDQN:
         self.init = jax.jit(self._init)  # eager Flax init dispatches op by op: seconds
         self.act = jax.jit(self._act)
         self.greedy = jax.jit(self._greedy)
+        self.ensemble_greedy = jax.jit(self._ensemble_greedy)
         self.update_many = jax.jit(self._update_many, donate_argnums=0)
 
     # -- initialisation -------------------------------------------------------
@@ -303,6 +304,15 @@ class PDQN:
         """k = argmax_k Q(s, k, x_k(s)) and x(s) for every k: ([...], [..., 3, 2])."""
         x = self.parameters(actor_params, obs)
         return jnp.argmax(self.q_values(critic_params, obs, x), axis=-1), x
+
+    def _ensemble_greedy(self, actor_stack, critic_stack, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """``_greedy`` of an ensemble of M policies, their networks stacked on a leading axis (``train.exam_ensemble``):
+        k = argmax_k (1/M) sum_i Q_i(s, k, x_k^i(s)), each member's Q at its own parameters (the mean of Q,
+        as Averaged-DQN's, Anschel et al. 2017), and x_k(s) = (1/M) sum_i x_k^i(s), inside each k's range as
+        every member's is. One member is ``_greedy``."""
+        x = jax.vmap(self.parameters, in_axes=(0, None))(actor_stack, obs)  # [M, ..., 3, 2]
+        q = jax.vmap(self.q_values, in_axes=(0, None, 0))(critic_stack, obs, x)  # [M, ..., 3]
+        return jnp.argmax(q.mean(axis=0), axis=-1), x.mean(axis=0)
 
     def _act(self, actor_params, critic_params, obs: jax.Array, key: jax.Array, epsilon: jax.Array,
              step: jax.Array | int = 0):

@@ -4,7 +4,9 @@
 ``checkpoint.msgpack``), a policy or checkpoint file, or ``pretrained:sN`` (a policy
 shipped under ``hybridlane/pretrained/sN.msgpack``; ``pretrained:sN-paper``, the paper
 preset's). The policy acts greedily:
-``k = argmax_k Q(s, k, x_k(s))`` and the parameters ``x_k(s)`` of that k.
+``k = argmax_k Q(s, k, x_k(s))`` and the parameters ``x_k(s)`` of that k. A policy file may hold an
+ensemble of networks (``train.exam_ensemble``, ``Policy.ensemble``): it acts on their mean Q and mean
+parameters (``PDQN.ensemble_greedy``).
 """
 
 from __future__ import annotations
@@ -59,6 +61,25 @@ class Policy:
         self.decision_steps: int | None = config.dynamics.decision_steps
         self.agent = agent if agent is not None else build_agent(config)  # reuse one to skip recompiling
         self.actor_params, self.critic_params = actor_params, critic_params
+        self.members: tuple[Policy, ...] = ()  # an ensemble's policies (``ensemble``); () for one network pair
+        self._stacks = None
+
+    @classmethod
+    def ensemble(cls, members: list["Policy"]) -> "Policy":
+        """The action ensemble of ``members`` (policies of one config, two or more): it acts on their mean Q
+        and mean parameters (``PDQN.ensemble_greedy``); its own networks, ``episode`` and scenario are the
+        first member's."""
+        import jax
+
+        if len(members) < 2 or any(m.members for m in members):
+            raise ValueError("an ensemble needs two or more policies of one network pair each")
+        lead = members[0]
+        out = cls(lead.config, lead.actor_params, lead.critic_params, lead.scenario, lead.algo, lead.episode,
+                  agent=lead.agent)
+        out.members = tuple(members)
+        stack = lambda trees: jax.tree.map(lambda *leaves: np.stack([np.asarray(a) for a in leaves]), *trees)  # noqa: E731
+        out._stacks = (stack([m.actor_params for m in members]), stack([m.critic_params for m in members]))
+        return out
 
     def digest(self) -> str:
         """SHA-256 of the networks' weights (actor, then critic): which policy this is, whatever file holds it."""
@@ -67,7 +88,8 @@ class Policy:
         import jax
 
         h = hashlib.sha256()
-        for leaf in jax.tree.leaves((self.actor_params, self.critic_params)):
+        pairs = [(m.actor_params, m.critic_params) for m in self.members] or [(self.actor_params, self.critic_params)]
+        for leaf in jax.tree.leaves(pairs):
             a = np.ascontiguousarray(np.asarray(leaf))
             h.update(f"{a.dtype}{a.shape}".encode())
             h.update(a.tobytes())
@@ -94,13 +116,18 @@ class Policy:
             raise ValueError(f"this policy observes {self.agent.obs_dim} values (observation.ego_speed = "
                              f"{seen.ego_speed}, observation.section_end = {seen.section_end}), "
                              f"the environment gave {obs.shape[-1]}")
-        k, x = self.agent.greedy(self.actor_params, self.critic_params, obs)
+        if self._stacks is not None:
+            k, x = self.agent.ensemble_greedy(*self._stacks, obs)
+        else:
+            k, x = self.agent.greedy(self.actor_params, self.critic_params, obs)
         k, x = np.asarray(k), np.asarray(x, np.float64)
         return k, x[np.arange(len(k)), k]
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """Q(s, k, x_k(s)) for k = 0, 1, 2 (diagnostics)."""
+        """Q(s, k, x_k(s)) for k = 0, 1, 2 (diagnostics; an ensemble's mean over its members)."""
         obs = np.asarray(obs, np.float32)
+        if self.members:
+            return np.mean([m.q_values(obs) for m in self.members], axis=0)
         x = self.agent.parameters(self.actor_params, obs)
         return np.asarray(self.agent.q_values(self.critic_params, obs, x))
 
@@ -116,8 +143,16 @@ def policy_payload(cfg: Config, state, scenario: int | None, episode: int) -> di
             "critic": serialization.to_state_dict(state.critic)}
 
 
+def ensemble_payload(payloads: list[dict]) -> dict:
+    """What a policy file of an ensemble holds (``Policy.ensemble``): the first member's payload, whose
+    networks stay its ``actor`` and ``critic``, and every member's episode and networks under ``ensemble``."""
+    return {**payloads[0], "ensemble": [{"episode": p["episode"], "actor": p["actor"], "critic": p["critic"]}
+                                        for p in payloads]}
+
+
 def policy_from_document(doc: dict, path: Path) -> Policy:
-    """A Policy from a policy or checkpoint file's contents (checkpoints hold the policy under ``policy``)."""
+    """A Policy from a policy or checkpoint file's contents (checkpoints hold the policy under ``policy``);
+    one with an ``ensemble`` list (``ensemble_payload``) is the ensemble of its members."""
     import jax
 
     if doc.get("format") == CHECKPOINT_FORMAT:
@@ -135,9 +170,22 @@ def policy_from_document(doc: dict, path: Path) -> Policy:
         critic = restore_tree(template.critic, doc["critic"], "the critic network", path)
     except KeyError as err:
         raise UsageError(f"{path}: the file has no {err.args[0]} network") from None
-    scenario = int(doc.get("scenario", -1))
-    return Policy(cfg, actor, critic, None if scenario < 0 else scenario, str(doc.get("algo", cfg.agent.algo)),
-                  int(doc.get("episode", 0)))
+    scenario = None if int(doc.get("scenario", -1)) < 0 else int(doc["scenario"])
+    algo = str(doc.get("algo", cfg.agent.algo))
+    if "ensemble" not in doc:
+        return Policy(cfg, actor, critic, scenario, algo, int(doc.get("episode", 0)), agent=agent)
+    members = doc["ensemble"]
+    if isinstance(members, dict) and set(members) == {str(i) for i in range(len(members))}:
+        members = [members[str(i)] for i in range(len(members))]  # write_msgpack stores a list as {"0": ...}
+    if not isinstance(members, list) or len(members) < 2 or not all(isinstance(m, dict) for m in members):
+        raise UsageError(f"{path}: the file's ensemble is not a list of two or more networks")
+    try:
+        return Policy.ensemble([
+            Policy(cfg, restore_tree(template.actor, m["actor"], f"member {i}'s actor network", path),
+                   restore_tree(template.critic, m["critic"], f"member {i}'s critic network", path),
+                   scenario, algo, int(m.get("episode", 0)), agent=agent) for i, m in enumerate(members)])
+    except KeyError as err:
+        raise UsageError(f"{path}: a member of the file's ensemble has no {err.args[0]} network") from None
 
 
 def load_policy(spec: str | Path) -> Policy:

@@ -251,6 +251,20 @@ def _check_consistency(cfg: Config) -> None:
     if tc.baseline_controller != "mobil-idm" and not (tc.baseline_share or refine.baseline_share):
         raise ConfigError("train.baseline_controller needs train.baseline_share or refine.baseline_share above 0 "
                           "(it drives the episodes those shares give it)")
+    if tc.exam_ensemble == 1:
+        raise ConfigError("train.exam_ensemble must be 0 or at least 2 (an ensemble of one is the candidate itself)")
+    if refine.last_exam_ensemble == 1:
+        raise ConfigError("refine.last_exam_ensemble must be 0 or at least 2 (an ensemble of one is the candidate "
+                          "itself)")
+    stages = refine.comfort_episodes > 0 or refine.inverse_ttc_episodes > 0
+    if tc.exam_ensemble and not tc.exam_episodes:
+        raise ConfigError("train.exam_ensemble needs train.exam_episodes above 0 (the exam scores the ensembles)")
+    if tc.exam_ensemble and stages:
+        raise ConfigError("train.exam_ensemble makes the training's policy an ensemble, which a refine stage cannot "
+                          "start from: give the chain's last stage refine.last_exam_ensemble instead")
+    if refine.last_exam_ensemble and not (stages and (refine.exam_episodes or tc.exam_episodes)):
+        raise ConfigError("refine.last_exam_ensemble needs refine stages and an exam (refine.exam_episodes or "
+                          "train.exam_episodes above 0)")
     if refine.inverse_ttc_threshold_first and refine.inverse_ttc_stages < 2:
         raise ConfigError("refine.inverse_ttc_threshold_first needs refine.inverse_ttc_stages of 2 or more")
     if refine.section_end_penalty and not obs.section_end:

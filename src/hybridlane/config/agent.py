@@ -212,6 +212,15 @@ class TrainConfig:
             "the run's episodes on (the start's check excluded), whose members may each pass fewer starts than "
             "their mean; kept as candidates/average.msgpack, episode -1 in exam.json; 0 = none",
     )
+    exam_ensemble: int = param(
+        0, "policies", "ours (checkpoint ensembles, Chen et al. 2017; the mean of Q, Anschel et al. 2017; "
+        "docs/research-log.md, session 31)", lo=0,
+        doc="with the exam, more candidates: the ensembles of its n best candidates (by exam score), n = 2 up to "
+            "this many (at most the exam's pool), each scored on the exam's starts; one that wins is the run's "
+            "policy, acting on its members' mean Q and mean parameters (Policy.ensemble), and cannot be "
+            "fine-tuned, so a run with refine stages gives it to its last (refine.last_exam_ensemble); episode "
+            "-1000 - n in exam.json; 0 = none",
+    )
     policy_average_rate: float = param(
         0.0, "1/update", "ours (Polyak and Juditsky 1992: averaged iterates; docs/research-log.md, session 25)",
         lo=0.0, hi=1.0,
@@ -419,6 +428,11 @@ class RefineConfig:
         doc="the exam tolerance of the chain's last stage, whose winner is the run's policy: 0 keeps only the "
             "candidates that pass as many of its starts as the best, as criteria 1-5 must hold in every "
             "evaluation episode; -1 = the other stages' tolerance",
+    )
+    last_exam_ensemble: int = param(
+        0, "policies", "ours (docs/research-log.md, session 31)", lo=0,
+        doc="train.exam_ensemble of the chain's last stage, whose winner is the run's policy (the other stages' "
+            "winners are the next stage's start, which must be one network pair); 0 = none",
     )
     exam_episodes: int = param(
         0, "episodes", "ours (docs/research-log.md, session 10)", lo=0,

@@ -179,6 +179,7 @@ EXAM_NAME = "exam.json"
 
 CANDIDATES_DIR = "candidates"
 AVERAGE_EPISODE = -1  # train.exam_average_from: the exam's entry for the mean of the checks' networks
+ENSEMBLE_EPISODE = -1000  # train.exam_ensemble: the exam's entry for the ensemble of n candidates is this minus n
 
 
 def exam_seed(seed: int, j: int) -> int:
@@ -220,6 +221,21 @@ def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 
     if order == "below_first":  # exam_score[2] is minus the margin: below MOBIL+IDM when above -1
         return max(tied, key=lambda i: (results[i]["exam_score"][2] > -1.0, key(i)))
     return max(tied, key=lambda i: (results[i]["exam_score"][2], key(i)))
+
+
+def ensemble_episode(n: int) -> int:
+    """The exam's entry (its ``episode``) for the ensemble of its ``n`` best candidates (``train.exam_ensemble``)."""
+    return ENSEMBLE_EPISODE - n
+
+
+def ensemble_members(results: list[dict[str, Any]], largest: int) -> list[list[int]]:
+    """``train.exam_ensemble``: the indices of the n best of the exam's ``results`` for n = 2 up to ``largest``
+    (at most all of them), best first, ranked as ``exam_winner`` ranks without a tolerance (the exam score,
+    then the check score, then the later check); [] when ``largest`` < 2."""
+    ranked = sorted(range(len(results)), key=lambda i: (tuple(results[i]["exam_score"]),
+                                                        tuple(results[i]["check_score"]), results[i]["episode"]),
+                    reverse=True)
+    return [ranked[:n] for n in range(2, min(largest, len(results)) + 1)]
 
 
 def candidate_path(run_dir: str | Path, episode: int) -> Path:

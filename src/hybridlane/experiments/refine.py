@@ -29,14 +29,15 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
     ``refine.exam_episodes``, ``exam_candidates``, ``exam_average_from``, ``policy_average_rate``,
     ``baseline_share`` and ``smoothness_temporal`` when set, the stage's reward weights (and, in the inverse-TTC stage, margins,
     R3's and R4's scales, R4's slope, the section-end charge, the training starts' perturbation scale and
-    the safety filter), ``refine.last_exam_tolerance`` in the last stage when set, ``refine.stage_set``'s
+    the safety filter), ``refine.last_exam_tolerance`` in the last stage when set and ``refine.last_exam_ensemble`` there
+    (only the last stage's policy may be an ensemble), ``refine.stage_set``'s
     settings last (``with_stage_set``), and no stages of its own;
     ``train.init_policy`` is set by ``train_and_refine``. With ``refine.inverse_ttc_stages`` > 1 the
     inverse-TTC stage is that many stages (``inverse-ttc-1``, ...), their thresholds ``hinge_thresholds``
     (``refine.inverse_ttc_last_repeats`` adds stages at the last threshold)."""
     import dataclasses
 
-    from hybridlane.config import RefineConfig
+    from hybridlane.config import ConfigError, RefineConfig
 
     r = cfg.refine
     tolerance = max(cfg.train.exam_tolerance, r.exam_tolerance)
@@ -72,11 +73,17 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         stages.append((name, dataclasses.replace(hinge, reward=dataclasses.replace(
             hinge.reward, inverse_ttc_threshold=threshold)), r.inverse_ttc_episodes))
     stages = [stage for stage in stages if stage[2] > 0]
-    if stages and r.last_exam_tolerance >= 0:  # the last stage's winner is the run's policy
+    if stages:  # the last stage's winner is the run's policy
         name, last, n = stages[-1]
+        tolerance = r.last_exam_tolerance if r.last_exam_tolerance >= 0 else last.train.exam_tolerance
         stages[-1] = (name, dataclasses.replace(last, train=dataclasses.replace(
-            last.train, exam_tolerance=r.last_exam_tolerance)), n)
-    return with_stage_set(stages, r.stage_set)
+            last.train, exam_tolerance=tolerance, exam_ensemble=r.last_exam_ensemble)), n)
+    stages = with_stage_set(stages, r.stage_set)
+    for name, stage_cfg, _ in stages[:-1]:
+        if stage_cfg.train.exam_ensemble:
+            raise ConfigError(f"refine.stage_set: train.exam_ensemble in stage {name}, whose policy is the next "
+                              "stage's start (one network pair): only the last stage's policy may be an ensemble")
+    return stages
 
 
 CHAIN_SET = ("train.init_policy", "train.exam_floor")  # _stage_chain sets them in each stage
@@ -185,7 +192,8 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
         if not start:
             # The start is the source's training, not its refine stages: runs/s5/s3-from-s1r (docs/research-log.md)
             # started from a refined scenario-1 policy and merged behind V2.
-            plain = dataclasses.replace(config, refine=RefineConfig())
+            plain = dataclasses.replace(config, refine=RefineConfig(),  # a start: one network pair
+                                        train=dataclasses.replace(config.train, exam_ensemble=0))
             if source_run is None or not training_done(plain, source, source_run, source_episodes):
                 source_run = curriculum_dir(run_dir, source)
                 if not training_done(plain, source, source_run, source_episodes):

@@ -244,6 +244,9 @@ def _kept_name(kept: dict) -> str:
     if kept["episode"] == AVERAGE_EPISODE:
         episodes = kept.get("average_of") or [0]
         return f"the mean of the checks from episode {episodes[0]}"
+    if kept.get("members"):  # train.exam_ensemble
+        return "the ensemble of " + ", ".join("the checks' mean" if e == AVERAGE_EPISODE else _kept_name({"episode": e})
+                                              for e in kept["members"])
     return "the start" if kept["episode"] == 0 else f"episode {kept['episode']}"
 
 

@@ -59,6 +59,7 @@ from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
 from hybridlane.experiments.checks import (
     AVERAGE_EPISODE, CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, average_candidate_path, candidate_path, check_baseline,
+    ensemble_episode, ensemble_members,
     check_means, check_score, check_seed, criteria_check, env_seed, exam_seed, exam_winner, rank_candidates,
     run_checks,
 )
@@ -75,7 +76,8 @@ HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 # and a change of train.exam_episodes between two sizes above 0 (the same candidates, another exam);
 # train.exam_tolerance and train.exam_order only change the exam's choice, which a resumed run makes again.
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
-                    "train.init_policy", "train.exam_tolerance", "train.exam_floor", "train.exam_order"}
+                    "train.init_policy", "train.exam_tolerance", "train.exam_floor", "train.exam_order",
+                    "train.exam_ensemble"}
 # One intra-op XLA thread: the networks are small and the machine's cores are shared.
 ONE_XLA_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 # train.baseline_controller: who drives train.baseline_share's episodes
@@ -285,7 +287,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         BEST_POLICY_NAME, CHECKPOINT_FORMAT, CHECKPOINT_NAME, POLICY_NAME, POLICY_FORMAT, atomic_write_bytes, read_msgpack,
         restore_tree, write_msgpack,
     )
-    from hybridlane.agents.policy import Policy, build_agent, policy_payload
+    from hybridlane.agents.policy import Policy, build_agent, ensemble_payload, policy_payload
     from hybridlane.agents.replay import ReplayBuffer
     from hybridlane.envs import LaneChangeVectorEnv
     from hybridlane.sim.rewards import TERM_NAMES
@@ -494,10 +496,24 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 exam_bar.update(1)
         if exam_bar is not None:
             exam_bar.close()
+        payloads = [c["payload"] for c in pool]
+        for members in ensemble_members(results, tc.exam_ensemble):  # train.exam_ensemble: the n best together
+            checks = run_checks(Policy.ensemble([exam_policy(pool[i]) for i in members]), scenario, cfg, exam_starts)
+            lead = results[members[0]]
+            results.append({
+                "episode": ensemble_episode(len(members)), "check_score": lead["check_score"],
+                "members": [results[i]["episode"] for i in members],
+                "exam_score": list(check_score(checks, exam_baseline, measures=measures)),
+                "exam_successes": sum(bool(x["success"]) for x in checks),
+                **({f"exam_{name}": mean for name, mean in check_means(checks, exam_baseline).items()}
+                   if exam_baseline is not None else {}),
+            })
+            payloads.append(ensemble_payload([payloads[i] for i in members]))
         winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor, tc.exam_order)  # lanes checks: no tolerance
-        write_msgpack(policy_path, POLICY_FORMAT, pool[winner]["payload"])
+        write_msgpack(policy_path, POLICY_FORMAT, payloads[winner])
         doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes,
                "exam_tolerance": tc.exam_tolerance, "exam_floor": tc.exam_floor, "exam_order": tc.exam_order,
+               "exam_ensemble": tc.exam_ensemble,
                "seeds": exam_starts[0],
                "baseline": exam_baseline, "policy_episode": results[winner]["episode"], "candidates": results}
         atomic_write_bytes(run_dir / EXAM_NAME, (json.dumps(doc, indent=2) + "\n").encode())
@@ -685,7 +701,8 @@ def run_finished(cfg: Config, run_dir: str | Path, episodes: int) -> bool:
             if not (exam["episodes"] >= episodes and exam["exam_episodes"] == cfg.train.exam_episodes
                     and exam.get("exam_tolerance", 0) == cfg.train.exam_tolerance
                     and exam.get("exam_floor", 0) == cfg.train.exam_floor
-                    and exam.get("exam_order", "margin") == cfg.train.exam_order):
+                    and exam.get("exam_order", "margin") == cfg.train.exam_order
+                    and exam.get("exam_ensemble", 0) == cfg.train.exam_ensemble):
                 return False
         except (OSError, ValueError, KeyError, TypeError):
             return False
@@ -758,6 +775,10 @@ def _policy_networks(state, cfg: Config, spec: str):
     from hybridlane.sim.observation import OPTIONAL_FEATURES, extra_names
 
     policy = load_policy(spec)
+    if policy.members:
+        raise UsageError(f"train.init_policy {spec}: an ensemble of {len(policy.members)} network pairs "
+                         "(train.exam_ensemble) cannot be fine-tuned; start from one of its members "
+                         "(the run's candidates/check-*.msgpack)")
     theirs, ours = policy.config, cfg
     for name, a, b in (("agent.algo", policy.algo, ours.agent.algo),
                        ("observation.normalize", theirs.observation.normalize, ours.observation.normalize),
