@@ -60,7 +60,8 @@ def test_the_recipes_stages(name):
 
 def test_the_scenario_2_chain():
     """recipes/s2-chain.toml: s1-best's training with the hinge from the first episode, then two hinge stages
-    at 0.08 1/s that differ only by refine.stage_set: the first demonstrates, the second charges the time gap."""
+    at 0.08 1/s that differ only by refine.stage_set: the first demonstrates, the second charges the time gap
+    and its exam scores ensembles of its best candidates too (refine.last_exam_ensemble)."""
     cfg = load_config(RECIPES / "s2-chain.toml")
     best_cfg = load_config(RECIPES / "s1-best.toml")
     chain, best = to_flat_dict(cfg), to_flat_dict(best_cfg)
@@ -78,4 +79,4 @@ def test_the_scenario_2_chain():
         "train.exam_order": "below_first"}
     assert {k: v for k, v in second.items() if v != last_of_best[k]} == {
         "reward.weights.time_gap": 10.0, "reward.time_gap_window": 17.0, "reward.time_gap_tolerance": 0.15,
-        "train.exam_tolerance": 4, "train.exam_order": "below_first"}
+        "train.exam_tolerance": 4, "train.exam_order": "below_first", "train.exam_ensemble": 5}
