@@ -28,7 +28,8 @@ With ``train.exam_episodes``, the ``train.exam_candidates`` best checks' policie
 own, and the best of them becomes ``policy.msgpack`` (``exam.json`` has every score);
 ``train.exam_tolerance`` lets the smaller criterion-6 margin decide between candidates that pass
 nearly as many (``exam_winner``); ``train.exam_average_from`` adds the mean of the later checks' networks
-to the exam's candidates (stochastic weight averaging). With ``train.policy_average_rate`` the checks, the exam and
+to the exam's candidates (stochastic weight averaging), ``train.exam_ensemble`` the action ensembles of
+its best candidates. With ``train.policy_average_rate`` the checks, the exam and
 ``policy.msgpack`` judge an exponential moving average of the online networks (Polyak-Ruppert
 averaging) while training acts with the online ones. With ``train.comfort_target`` (and ``inverse_ttc_target``,
 ``time_gap_target``) each check also adapts those terms' weights as Lagrange multipliers (``dual_update``),
@@ -59,9 +60,8 @@ from hybridlane.config.agent import CONSTRAINED_TERMS
 from hybridlane.experiments import UsageError
 from hybridlane.experiments.checks import (
     AVERAGE_EPISODE, CANDIDATES_DIR, EXAM_NAME, EXPECTED_LANES, average_candidate_path, candidate_path, check_baseline,
-    ensemble_episode, ensemble_members,
-    check_means, check_score, check_seed, criteria_check, env_seed, exam_seed, exam_winner, rank_candidates,
-    run_checks,
+    check_means, check_score, check_seed, criteria_check, ensemble_episode, ensemble_members, env_seed, exam_seed,
+    exam_winner, rank_candidates, run_checks,
 )
 from hybridlane.experiments.criteria import LINGER_LIMIT_S
 from hybridlane.experiments.record import vehicle_state
@@ -74,7 +74,8 @@ HELP = "train a P-DQN or MP-DQN agent on one scenario (checkpoints, --resume)"
 # Fields a resumed run may change: budgets and intervals, and where the networks start (used at the start
 # only). _check_resume also ignores the refine and curriculum sections: they shape the runs around this one,
 # and a change of train.exam_episodes between two sizes above 0 (the same candidates, another exam);
-# train.exam_tolerance and train.exam_order only change the exam's choice, which a resumed run makes again.
+# train.exam_tolerance, train.exam_order and train.exam_ensemble only change the exam's choice (the last among
+# more candidates), which a resumed run makes again.
 RESUMABLE_FIELDS = {"train.episodes", "train.episodes_scenario_4", "train.checkpoint_every", "train.eval_every",
                     "train.init_policy", "train.exam_tolerance", "train.exam_floor", "train.exam_order",
                     "train.exam_ensemble"}
@@ -481,7 +482,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                                          measures=measures)
             pool.append(entry)
         results = []
-        exam_bar = _progress(progress, len(pool), 0, unit="policy", desc="exam")
+        ensembles = max(0, min(tc.exam_ensemble, len(pool)) - 1)  # train.exam_ensemble: n = 2 .. N of the pool
+        exam_bar = _progress(progress, len(pool) + ensembles, 0, unit="policy", desc="exam")
         for c in pool:
             checks = run_checks(exam_policy(c), scenario, cfg, exam_starts)
             results.append({
@@ -494,8 +496,6 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             })
             if exam_bar is not None:
                 exam_bar.update(1)
-        if exam_bar is not None:
-            exam_bar.close()
         payloads = [c["payload"] for c in pool]
         for members in ensemble_members(results, tc.exam_ensemble):  # train.exam_ensemble: the n best together
             checks = run_checks(Policy.ensemble([exam_policy(pool[i]) for i in members]), scenario, cfg, exam_starts)
@@ -509,6 +509,10 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                    if exam_baseline is not None else {}),
             })
             payloads.append(ensemble_payload([payloads[i] for i in members]))
+            if exam_bar is not None:
+                exam_bar.update(1)
+        if exam_bar is not None:
+            exam_bar.close()
         winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor, tc.exam_order)  # lanes checks: no tolerance
         write_msgpack(policy_path, POLICY_FORMAT, payloads[winner])
         doc = {"episodes": counters["episode"], "exam_episodes": tc.exam_episodes,
