@@ -197,6 +197,12 @@ def rank_candidates(candidates: list[dict[str, Any]], keep: int, pinned: int | N
     return kept[:keep - 1] + start if start and keep > 0 else kept
 
 
+def exam_rank(result: dict[str, Any]) -> tuple:
+    """An exam row's rank without a tolerance, larger is better: the exam score, then the check score, then
+    the later check."""
+    return tuple(result["exam_score"]), tuple(result["check_score"]), result["episode"]
+
+
 def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 0, order: str = "margin") -> int:
     """The index of the exam's winner among ``results`` (run_exam's rows): the higher exam score, then the
     higher check score, then the later check. With criteria checks (exam scores (successes, safe, minus
@@ -207,8 +213,7 @@ def exam_winner(results: list[dict[str, Any]], tolerance: int = 0, floor: int = 
     safe episodes, then margin. With ``floor`` > 0 (``train.exam_floor``) only candidates passing at least
     that many starts are tied, when any does."""
     def key(i: int) -> tuple:
-        r = results[i]
-        return tuple(r["exam_score"]), tuple(r["check_score"]), r["episode"]
+        return exam_rank(results[i])
 
     if tolerance <= 0 or len(results[0]["exam_score"]) < 4:  # no margin to rank on (lanes checks)
         return max(range(len(results)), key=key)
@@ -230,11 +235,8 @@ def ensemble_episode(n: int) -> int:
 
 def ensemble_members(results: list[dict[str, Any]], largest: int) -> list[list[int]]:
     """``train.exam_ensemble``: the indices of the n best of the exam's ``results`` for n = 2 up to ``largest``
-    (at most all of them), best first, ranked as ``exam_winner`` ranks without a tolerance (the exam score,
-    then the check score, then the later check); [] when ``largest`` < 2."""
-    ranked = sorted(range(len(results)), key=lambda i: (tuple(results[i]["exam_score"]),
-                                                        tuple(results[i]["check_score"]), results[i]["episode"]),
-                    reverse=True)
+    (at most all of them), best first by ``exam_rank``; [] when ``largest`` < 2."""
+    ranked = sorted(range(len(results)), key=lambda i: exam_rank(results[i]), reverse=True)
     return [ranked[:n] for n in range(2, min(largest, len(results)) + 1)]
 
 

@@ -484,33 +484,31 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
         results = []
         ensembles = max(0, min(tc.exam_ensemble, len(pool)) - 1)  # train.exam_ensemble: n = 2 .. N of the pool
         exam_bar = _progress(progress, len(pool) + ensembles, 0, unit="policy", desc="exam")
+
+        def exam_scores(policy: Policy) -> dict[str, Any]:
+            """A candidate's row of exam.json after its episode and check score: its scores on the exam's starts."""
+            checks = run_checks(policy, scenario, cfg, exam_starts)
+            if exam_bar is not None:
+                exam_bar.update(1)
+            return {"exam_score": list(check_score(checks, exam_baseline, measures=measures)),
+                    "exam_successes": sum(bool(x["success"]) for x in checks),
+                    **({f"exam_{name}": mean for name, mean in check_means(checks, exam_baseline).items()}
+                       if exam_baseline is not None else {})}
+
         for c in pool:
-            checks = run_checks(exam_policy(c), scenario, cfg, exam_starts)
             results.append({
                 "episode": c["episode"], "check_score": list(c["score"]),
                 **({"average_of": check_sum["episodes"]} if c["episode"] == AVERAGE_EPISODE else {}),
-                "exam_score": list(check_score(checks, exam_baseline, measures=measures)),
-                "exam_successes": sum(bool(x["success"]) for x in checks),
-                **({f"exam_{name}": mean for name, mean in check_means(checks, exam_baseline).items()}
-                   if exam_baseline is not None else {}),
+                **exam_scores(exam_policy(c)),
             })
-            if exam_bar is not None:
-                exam_bar.update(1)
         payloads = [c["payload"] for c in pool]
         for members in ensemble_members(results, tc.exam_ensemble):  # train.exam_ensemble: the n best together
-            checks = run_checks(Policy.ensemble([exam_policy(pool[i]) for i in members]), scenario, cfg, exam_starts)
-            lead = results[members[0]]
             results.append({
-                "episode": ensemble_episode(len(members)), "check_score": lead["check_score"],
+                "episode": ensemble_episode(len(members)), "check_score": results[members[0]]["check_score"],
                 "members": [results[i]["episode"] for i in members],
-                "exam_score": list(check_score(checks, exam_baseline, measures=measures)),
-                "exam_successes": sum(bool(x["success"]) for x in checks),
-                **({f"exam_{name}": mean for name, mean in check_means(checks, exam_baseline).items()}
-                   if exam_baseline is not None else {}),
+                **exam_scores(Policy.ensemble([exam_policy(pool[i]) for i in members])),
             })
             payloads.append(ensemble_payload([payloads[i] for i in members]))
-            if exam_bar is not None:
-                exam_bar.update(1)
         if exam_bar is not None:
             exam_bar.close()
         winner = exam_winner(results, tc.exam_tolerance, tc.exam_floor, tc.exam_order)  # lanes checks: no tolerance
