@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hybridlane.agents import enable_compilation_cache, load_policy
-from hybridlane.config import load_config, preset, to_dict, with_overrides
+from hybridlane.config import ConfigError, load_config, preset, to_dict, with_overrides
 from hybridlane.experiments import UsageError
 from hybridlane.experiments import train as train_module
 from hybridlane.experiments.checks import EXAM_NAME, EXPECTED_LANES, episode_success, greedy_episode
@@ -61,6 +61,29 @@ def test_run_directory_and_determinism(tiny, tmp_path):
     c = train(tiny, 1, "mpdqn", 4, tmp_path / "c", episodes=4, progress=False)
     assert scalars(c)[0]["return"] != rows[0]["return"] or scalars(c)[3]["critic_loss"] != rows[3]["critic_loss"]
 
+
+
+def test_draw_seed_trains_anew_on_the_runs_check_and_exam_starts(tiny, tmp_path):
+    """train.draw_seed: the networks, exploration, replay and the training episodes' starts come from it, the
+    checks' and the exam's starts from the run's seed; at the run's own seed it is the default run."""
+    cfg = with_overrides(tiny, ["train.check_episodes=2", "train.check_success=lanes", "train.exam_episodes=2",
+                                "train.failed_start_share=0.5"])  # scalars.csv then names each episode's start
+
+    def run(name, seed, extra=()):
+        return train(with_overrides(cfg, list(extra)), 1, "pdqn", seed, tmp_path / name, episodes=8, progress=False)
+
+    base, same, drawn, seed_5 = run("base", 0), run("same", 0, ["train.draw_seed=0"]), \
+        run("drawn", 0, ["train.draw_seed=5"]), run("seed-5", 5)
+    assert scalars(same) == scalars(base)
+
+    def training(r):  # what the training episodes did, not the checks
+        return [(row["start_seed"], row["return"], row["critic_loss"]) for row in scalars(r)]
+
+    assert training(drawn) == training(seed_5) and training(drawn) != training(base)
+    exam_starts = [json_load(r / EXAM_NAME)["seeds"] for r in (base, drawn, seed_5)]
+    assert exam_starts[1] == exam_starts[0] != exam_starts[2]
+    with pytest.raises(ConfigError, match="draw_seed"):
+        with_overrides(cfg, ["train.draw_seed=-2"])
 
 EXAM_OF_THE_MEAN = ["train.check_episodes=2", "train.check_success=lanes", "train.exam_episodes=2",
                     "train.exam_average_from=0.3"]  # the mean of the checks from episode 4 on, in 8 or 12 episodes

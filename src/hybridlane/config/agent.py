@@ -263,6 +263,14 @@ class TrainConfig:
             "(RUN/policy.msgpack), not its last refine stage's as in evaluate: name the stage's directory "
             "(RUN/refine-...) for that; \"\" starts from scratch",
     )
+    draw_seed: int = param(
+        -1, "", "ours (docs/research-log.md, session 33)", lo=-1,
+        doc="the seed of the run's own random draws (the networks' initialisation, exploration, replay sampling, "
+            "the training episodes' starts) in place of the run's seed, which still picks the checks' and the exam's "
+            "starts: a refine stage given another (refine.stage_set) trains anew from the same start and is judged "
+            "on the chain's starts, where at the run's seed a stage from an unchanged start replays the stage "
+            "before it; -1 = the run's seed",
+    )
     check_success: str = param(
         "lanes", "", "ours", choices=("lanes", "criteria"),
         doc="what makes a check episode a success: lanes = safe, the expected lane changes, ending centred in the "

@@ -312,7 +312,9 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
 
     agent = build_agent(cfg)
     tc = cfg.train
-    state = agent.init(jax.random.key(seed))
+    # train.draw_seed: the training's own draws; the checks' and the exam's starts stay the run's seed's
+    draw = seed if tc.draw_seed < 0 else tc.draw_seed
+    state = agent.init(jax.random.key(draw))
     start_digest = None  # train.init_policy: which policy the run started from (run.json; run_finished checks it)
     if tc.init_policy and not resume:
         state, start_digest = _initial_networks(state, cfg, tc.init_policy)
@@ -390,7 +392,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
     demonstrator = DEMONSTRATORS[tc.baseline_controller](training_env_config(cfg)) if tc.baseline_share > 0 else None
     low, high = parameter_bounds(cfg.dynamics)
     env = LaneChangeVectorEnv(e, scenario, training_env_config(cfg))
-    act_key = jax.random.fold_in(jax.random.key(seed), 1)
+    act_key = jax.random.fold_in(jax.random.key(draw), 1)
     scale = cfg.reward.training_scale  # Sec. 3: rewards x 1e-3 in training
     ratio = cfg.agent.updates_per_transition
     decision_s = cfg.dynamics.dt * cfg.dynamics.decision_steps  # s between two decisions
@@ -532,8 +534,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
             eps = epsilon_at(cfg, ep0)
             options = {"perturb": True} if tc.perturb_starts else None  # None: traffic.perturb_on_reset decides
             starts, replayed, failed_starts = draw_failed_starts(
-                failed_starts, [env_seed(seed, ep0 + i) for i in range(e)], n_active, tc.failed_start_share,
-                np.random.default_rng([seed, 3, ep0]))
+                failed_starts, [env_seed(draw, ep0 + i) for i in range(e)], n_active, tc.failed_start_share,
+                np.random.default_rng([draw, 3, ep0]))
             obs, _ = env.reset(seed=starts, options=options)
             share = baseline_share_at(tc, ep0, total_episodes)
             driven = baseline_slots(n_active, e, share)  # train.baseline_share: the demonstrator's slots
@@ -589,7 +591,7 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
                 if len(buffer) >= ready_at:
                     counters["pending"] += n_new * ratio
                     while counters["pending"] >= k_calls:
-                        rng = np.random.default_rng([seed, 2, counters["update_calls"]])
+                        rng = np.random.default_rng([draw, 2, counters["update_calls"]])
                         batch = buffer.sample(rng, cfg.agent.batch_size, k_calls)
                         if duals:
                             batch = dual_rewards(batch, np.array(
@@ -1001,7 +1003,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", type=int, required=True, choices=(1, 2, 3, 4), help="scenario of Table 3")
     p.add_argument("--algo", default=None, choices=("pdqn", "mpdqn"),
                    help="P-DQN or the multi-pass MP-DQN (default: the config's agent.algo)")
-    p.add_argument("--seed", type=int, default=0, help="seed of networks, exploration, replay and episodes")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of networks, exploration, replay and episodes, and of the checks' and the exam's "
+                        "starts (train.draw_seed can take over the first four)")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--episodes", type=int, default=None, help="training episodes (default: the paper's budget)")
     p.add_argument("--preset", default=None, help="paper or default (default: default)")
