@@ -80,3 +80,29 @@ def test_the_scenario_2_chain():
     assert {k: v for k, v in second.items() if v != last_of_best[k]} == {
         "reward.weights.time_gap": 10.0, "reward.time_gap_window": 17.0, "reward.time_gap_tolerance": 0.15,
         "train.exam_tolerance": 4, "train.exam_order": "below_first", "train.exam_ensemble": 5}
+
+
+def test_the_scenario_3_chain():
+    """recipes/s3-chain.toml: recipes/stages.toml with scenario 3's R3 x 4, 1,500-episode hinge stages and a
+    fourth at 0.08 1/s, MOBIL+IDM's demonstrations in every hinge stage, the -10,000 terminal penalty in the
+    stages at 0.08, and the last exam scoring ensembles (docs/research-log.md, sessions 32-33)."""
+    cfg = load_config(RECIPES / "s3-chain.toml")
+    chain, stages_toml = to_flat_dict(cfg), to_flat_dict(load_config(RECIPES / "stages.toml"))
+    changed = {k for k in chain if chain[k] != stages_toml[k]}
+    assert changed == {"refine.inverse_ttc_episodes", "refine.inverse_ttc_last_repeats", "refine.car_following_scale",
+                       "refine.last_exam_ensemble", "refine.stage_set"}
+    stages = refine_stages(cfg)
+    assert [(name, n) for name, _, n in stages] == [
+        ("comfort", 1000), ("inverse-ttc-1", 1500), ("inverse-ttc-2", 1500), ("inverse-ttc-3", 1500),
+        ("inverse-ttc-4", 1500)]
+    comfort, *hinges = (s[1] for s in stages)
+    assert [h.reward.inverse_ttc_threshold for h in hinges] == pytest.approx([0.2, 0.2 * 0.4 ** 0.5, 0.08, 0.08])
+    assert [s[1].train.exam_tolerance for s in stages] == [4, 4, 4, 4, 0]
+    assert [s[1].train.exam_ensemble for s in stages] == [0, 0, 0, 0, 5]
+    assert comfort.train.baseline_share == 0.0 and comfort.agent.demonstration_weight == 0.0
+    assert [h.train.baseline_share for h in hinges] == [0.5, 0.25, 0.25, 0.25]
+    assert all(h.train.baseline_controller == "mobil-idm" and h.train.baseline_filter == "criteria"
+               and h.train.baseline_share_decay == 0.6 and h.agent.demonstration_weight == 2.0 for h in hinges)
+    default_penalty = cfg.reward.terminal_penalty
+    assert [s[1].reward.terminal_penalty for s in stages] == [default_penalty] * 3 + [-10000.0] * 2
+    assert all(h.reward.weights.car_following == pytest.approx(4 * cfg.reward.weights.car_following) for h in hinges)
