@@ -62,7 +62,6 @@ def test_run_directory_and_determinism(tiny, tmp_path):
     assert scalars(c)[0]["return"] != rows[0]["return"] or scalars(c)[3]["critic_loss"] != rows[3]["critic_loss"]
 
 
-
 def test_draw_seed_trains_anew_on_the_runs_check_and_exam_starts(tiny, tmp_path):
     """train.draw_seed: the networks, exploration, replay and the training episodes' starts come from it, the
     checks' and the exam's starts from the run's seed; at the run's own seed it is the default run."""
@@ -84,6 +83,7 @@ def test_draw_seed_trains_anew_on_the_runs_check_and_exam_starts(tiny, tmp_path)
     assert exam_starts[1] == exam_starts[0] != exam_starts[2]
     with pytest.raises(ConfigError, match="draw_seed"):
         with_overrides(cfg, ["train.draw_seed=-2"])
+
 
 EXAM_OF_THE_MEAN = ["train.check_episodes=2", "train.check_success=lanes", "train.exam_episodes=2",
                     "train.exam_average_from=0.3"]  # the mean of the checks from episode 4 on, in 8 or 12 episodes
