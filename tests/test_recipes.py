@@ -84,8 +84,9 @@ def test_the_scenario_2_chain():
 
 def test_the_scenario_3_chain():
     """recipes/s3-chain.toml: recipes/stages.toml with scenario 3's R3 x 4, 1,500-episode hinge stages and a
-    fourth at 0.08 1/s, MOBIL+IDM's demonstrations in every hinge stage, the -10,000 terminal penalty in the
-    stages at 0.08, and the last exam scoring ensembles (docs/research-log.md, sessions 32-33)."""
+    fourth at 0.08 1/s, MOBIL+IDM's demonstrations in every hinge stage, the -10,000 terminal penalty, R3 at
+    twice the preset's weight and the hinge at 800 in the stages at 0.08, and the last exam scoring ensembles
+    (docs/research-log.md, sessions 32-34)."""
     cfg = load_config(RECIPES / "s3-chain.toml")
     chain, stages_toml = to_flat_dict(cfg), to_flat_dict(load_config(RECIPES / "stages.toml"))
     changed = {k for k in chain if chain[k] != stages_toml[k]}
@@ -105,4 +106,6 @@ def test_the_scenario_3_chain():
                and h.train.baseline_share_decay == 0.6 and h.agent.demonstration_weight == 2.0 for h in hinges)
     default_penalty = cfg.reward.terminal_penalty
     assert [s[1].reward.terminal_penalty for s in stages] == [default_penalty] * 3 + [-10000.0] * 2
-    assert all(h.reward.weights.car_following == pytest.approx(4 * cfg.reward.weights.car_following) for h in hinges)
+    r3 = cfg.reward.weights.car_following
+    assert [h.reward.weights.car_following for h in hinges] == pytest.approx([4 * r3, 4 * r3, 2 * r3, 2 * r3])
+    assert [h.reward.weights.inverse_ttc for h in hinges] == pytest.approx([400.0, 400.0, 800.0, 800.0])
