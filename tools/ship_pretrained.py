@@ -1,10 +1,12 @@
 """Copy a finished training run's policy into the package as ``pretrained:sN`` (or ``sN-paper``).
 
-    python tools/ship_pretrained.py RUN_DIR [--preset paper] [--note TEXT] [--set a.b=v ...]
+    python tools/ship_pretrained.py RUN_DIR [--preset paper] [--note TEXT] [--config FILE] [--set a.b=v ...]
 
 RUN_DIR may be a refine stage (``RUN/refine-<stage>``): its policy is shipped, and the run's
 own config (with ``--set`` overrides, e.g. the ``refine.*`` fields that made the stages) and
 episodes make the command, which trains the run and its stages again (``train_and_refine``).
+``--config FILE`` records that file's config instead of the run's (the recipe the run was trained with:
+a run's own config.toml also names paths the chain set, such as its curriculum source's directory).
 
 Writes ``src/hybridlane/pretrained/s{N}.msgpack`` (``s{N}-paper.msgpack`` with ``--preset paper``: the run's
 policy.msgpack, networks and the exact config, no pickle) and records in ``src/hybridlane/pretrained/MANIFEST.json`` the run's
@@ -30,6 +32,7 @@ def main() -> None:
     parser.add_argument("--preset", default="default", choices=("default", "paper"),
                         help="the preset the run trained (default: default; paper ships it as pretrained:sN-paper)")
     parser.add_argument("--note", default="", help="what is known about this policy (evaluation, caveats)")
+    parser.add_argument("--config", type=Path, help="record this config file (the run's recipe) instead of its config.toml")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="a.b=v",
                         help="an override of the run's config to record (repeatable)")
     args = parser.parse_args()
@@ -43,7 +46,7 @@ def main() -> None:
     name = shipped_name(scenario, args.preset)
     TARGET.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(args.run_dir / "policy.msgpack", TARGET / f"{name}.msgpack")
-    cfg = with_overrides(load_config(base / "config.toml"), args.overrides)
+    cfg = with_overrides(load_config(args.config or base / "config.toml"), args.overrides)
     (TARGET / f"{name}.toml").write_text(to_toml(cfg))
     if stage:
         run = {**run, "refine_stage": stage}
