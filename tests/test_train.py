@@ -1241,6 +1241,66 @@ def test_exam_tolerance_over_chain_floors_the_later_stages_exams(tiny, tmp_path)
         chain_exam_floor(out / "refine-comfort-missing", 1)
 
 
+def test_draw_stream_derives_a_seed_of_its_own():
+    """train.draw_stream: 0 is the draw seed itself (train.draw_seed, else the run's); k > 0 a seed of its
+    own for each (draw seed, k), the same every time."""
+    from hybridlane.experiments.train import draw_seed
+
+    assert draw_seed(3) == 3 and draw_seed(3, 7) == 7 and draw_seed(3, -1, 0) == 3
+    streams = {draw_seed(s, -1, k) for s in (3, 4) for k in (1, 2)}
+    assert len(streams) == 4 and not streams & {3, 4} and all(0 <= d < 2 ** 31 for d in streams)
+    assert draw_seed(3, -1, 1) == draw_seed(3, -1, 1) and draw_seed(3, 7, 1) == draw_seed(7, -1, 1)
+
+
+def test_stage_retries_train_a_stage_that_kept_its_start_again(tiny, tmp_path, monkeypatch):
+    """refine.stage_retries: a stage whose exam keeps its start trains again from that start on draws of its own
+    (train.draw_stream K, in refine-<stage>-retry-K), at most that many times; the next stage starts from the
+    last try, the last stage's last try is the run's policy; a finished chain resumes without training."""
+    from hybridlane.config import ConfigError
+    from hybridlane.experiments.refine import final_run_dir, refine_stages, train_and_refine, training_done
+
+    cfg = with_overrides(tiny, ["train.keep_best=true", "train.check_episodes=2", "train.exam_episodes=3",
+                                "train.exam_candidates=2", "refine.inverse_ttc_episodes=2",
+                                "refine.inverse_ttc_stages=2", "refine.stage_retries=2"])
+    real = train_module.exam_winner
+    # the exams of: the training, stage 1, its retry 1, stage 2, its retries 1 and 2
+    picks = iter([None, "start", "other", "start", "start", "start"])
+
+    def scripted(results, *args, **kwargs):
+        pick = next(picks)
+        episodes = [r["episode"] for r in results]
+        if pick is None:
+            return real(results, *args, **kwargs)
+        return episodes.index(0) if pick == "start" else next(i for i, e in enumerate(episodes) if e != 0)
+
+    monkeypatch.setattr(train_module, "exam_winner", scripted)
+    out = tmp_path / "run"
+    final = train_and_refine(cfg, 1, "mpdqn", 5, out, episodes=2, progress=False)
+    assert next(picks, "done") == "done"  # six exams, no more
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith("refine-")) == [
+        "refine-inverse-ttc-1", "refine-inverse-ttc-1-retry-1", "refine-inverse-ttc-2",
+        "refine-inverse-ttc-2-retry-1", "refine-inverse-ttc-2-retry-2"]
+    assert final == final_run_dir(cfg, out) == out / "refine-inverse-ttc-2-retry-2" and training_done(cfg, 1, out, 2)
+    stored = {name: load_config(out / f"refine-{name}" / "config.toml").train for name in (
+        "inverse-ttc-1", "inverse-ttc-1-retry-1", "inverse-ttc-2", "inverse-ttc-2-retry-2")}
+    assert [t.draw_stream for t in stored.values()] == [0, 1, 0, 2]
+    assert stored["inverse-ttc-1"].init_policy == stored["inverse-ttc-1-retry-1"].init_policy == str(out)
+    assert stored["inverse-ttc-2"].init_policy == stored["inverse-ttc-2-retry-2"].init_policy == str(
+        out / "refine-inverse-ttc-1-retry-1")  # the next stage starts from the try that moved on
+
+    def training(run):
+        return [(r["return"], r["critic_loss"]) for r in scalars(run)]
+
+    assert training(out / "refine-inverse-ttc-1-retry-1") != training(out / "refine-inverse-ttc-1")
+    before = scalars(final)
+    assert train_and_refine(cfg, 1, "mpdqn", 5, out, episodes=2, resume=True, progress=False) == final
+    assert scalars(final) == before
+    # without retries the same directory's final policy is the last stage's first try
+    assert final_run_dir(with_overrides(cfg, ["refine.stage_retries=0"]), out) == out / "refine-inverse-ttc-2"
+    with pytest.raises(ConfigError, match="refine.stage_retries: stage inverse-ttc-1 holds no exam"):
+        refine_stages(with_overrides(cfg, ["train.exam_episodes=0"]))
+
+
 def test_train_and_refine_chains_the_stages_and_resumes(tiny, tmp_path, capsys):
     """Each stage is a run of its own that starts from the policy the stage before kept; a finished
     chain is left as it is on resume; a longer stage resumes where it stopped."""

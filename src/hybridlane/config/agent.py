@@ -271,6 +271,13 @@ class TrainConfig:
             "on the chain's starts, where at the run's seed a stage from an unchanged start replays the stage "
             "before it; -1 = the run's seed",
     )
+    draw_stream: int = param(
+        0, "", "ours (docs/research-log.md, session 35)", lo=0,
+        doc="which stream of draws the run takes from its draw seed (train.draw_seed, else the run's seed): 0 = "
+            "that seed's own, k > 0 = a stream derived from (that seed, k), so that a run trained again from the "
+            "same start (refine.stage_retries) draws anew at every --seed while the checks' and the exam's "
+            "starts stay the run's seed's",
+    )
     check_success: str = param(
         "lanes", "", "ours", choices=("lanes", "criteria"),
         doc="what makes a check episode a success: lanes = safe, the expected lane changes, ending centred in the "
@@ -441,6 +448,14 @@ class RefineConfig:
         0, "policies", "ours (docs/research-log.md, session 31)", lo=0,
         doc="train.exam_ensemble of the chain's last stage, whose winner is the run's policy (the other stages' "
             "winners are the next stage's start, which must be one network pair); 0 = none",
+    )
+    stage_retries: int = param(
+        0, "tries", "ours (docs/research-log.md, session 35)", lo=0,
+        doc="how many more times a stage whose exam keeps its start (the policy it began from) trains again from "
+            "that start, each try in RUN/refine-<stage>-retry-K with train.draw_stream K (draws of its own; at "
+            "the run's draws a try would replay the one before bit for bit); the next stage starts from the last "
+            "try's policy, and the last stage's last try holds the run's; needs the stages' exam "
+            "(refine.exam_episodes or train.exam_episodes); 0 = none",
     )
     exam_episodes: int = param(
         0, "episodes", "ours (docs/research-log.md, session 10)", lo=0,

@@ -83,6 +83,10 @@ def refine_stages(cfg: Config) -> list[tuple[str, Config, int]]:
         if stage_cfg.train.exam_ensemble:
             raise ConfigError(f"refine.stage_set: train.exam_ensemble in stage {name}, whose policy is the next "
                               "stage's start (one network pair): only the last stage's policy may be an ensemble")
+    for name, stage_cfg, _ in stages:
+        if r.stage_retries and not stage_cfg.train.exam_episodes:
+            raise ConfigError(f"refine.stage_retries: stage {name} holds no exam, which says whether it kept its "
+                              "start (set refine.exam_episodes)")
     return stages
 
 
@@ -131,6 +135,31 @@ def stage_dir(run_dir: str | Path, name: str) -> Path:
     return Path(run_dir) / f"refine-{name}"
 
 
+def stage_tries(run_dir: str | Path, name: str, retries: int):
+    """The directories of the tries of refine stage ``name`` (``refine.stage_retries``), in order, with their
+    number (0 = the stage itself, then ``refine-<name>-retry-K``): a try follows only a try that kept its
+    start (``kept_start``), read when the caller asks for the next one, so a caller may train each try first."""
+    where = stage_dir(run_dir, name)
+    yield 0, where
+    for k in range(1, retries + 1):
+        if not kept_start(where):
+            return
+        where = stage_dir(run_dir, f"{name}-retry-{k}")
+        yield k, where
+
+
+def kept_start(where: str | Path) -> bool:
+    """Whether the stage (or try) in ``where`` kept the policy it began from: its exam's winner is its check
+    at episode 0. A stage whose exam has not been held has kept nothing (False)."""
+    path = Path(where) / EXAM_NAME
+    if not path.is_file():
+        return False
+    try:
+        return json.loads(path.read_text())["policy_episode"] == 0
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise UsageError(f"{path}: cannot read the stage's exam ({err!r})") from None
+
+
 def curriculum_dir(run_dir: str | Path, source: int) -> Path:
     """Where a run trains the scenario ``source`` it starts from (``curriculum_source``)."""
     return Path(run_dir) / f"from-s{source}"
@@ -149,7 +178,10 @@ def curriculum_config(cfg: Config, start_policy: str | Path) -> Config:
 def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
     """The directory of the run's final policy: its last refine stage's, else its own."""
     stages = refine_stages(cfg)
-    return stage_dir(run_dir, stages[-1][0]) if stages else Path(run_dir)
+    if not stages:
+        return Path(run_dir)
+    *_, (_, last) = stage_tries(run_dir, stages[-1][0], cfg.refine.stage_retries)
+    return last
 
 
 def training_done(cfg: Config, scenario: int, run_dir: str | Path, episodes: int | None = None) -> bool:
@@ -240,13 +272,15 @@ def _stage_chain(config: Config, run_dir: Path):
 
     previous, floor = Path(run_dir), 0
     for k, (name, stage_cfg, n) in enumerate(refine_stages(config)):
-        where = stage_dir(run_dir, name)
         stage_cfg = dataclasses.replace(stage_cfg, train=dataclasses.replace(
             stage_cfg.train, init_policy=str(previous), exam_floor=floor))
-        yield where, stage_cfg, n
+        for attempt, where in stage_tries(run_dir, name, config.refine.stage_retries):
+            # refine.stage_retries: a try from the same start, on draws of its own
+            yield where, dataclasses.replace(stage_cfg, train=dataclasses.replace(
+                stage_cfg.train, draw_stream=stage_cfg.train.draw_stream + attempt)), n
+            previous = where
         if k == 0 and config.refine.exam_tolerance_over == "chain" and stage_cfg.train.exam_episodes:
-            floor = chain_exam_floor(where, stage_cfg.train.exam_tolerance)
-        previous = where
+            floor = chain_exam_floor(stage_dir(run_dir, name), stage_cfg.train.exam_tolerance)
 
 
 def chain_exam_floor(first_stage: str | Path, tolerance: int) -> int:

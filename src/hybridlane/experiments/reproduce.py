@@ -255,18 +255,21 @@ def _stages_note(out: Path, plan: Plan) -> list[str]:
     successes and its C and max ITTC against MOBIL+IDM's on the exam's starts (none without stages or exams)."""
     from hybridlane.experiments.report import display_name
     from hybridlane.experiments.checks import EXAM_NAME
-    from hybridlane.experiments.refine import refine_stages, stage_dir
+    from hybridlane.experiments.refine import refine_stages, stage_tries
 
     rows = []
     for preset_name in plan.presets:
-        stages = [name for name, _, _ in refine_stages(_quick_config(_config(preset_name, plan.overrides), plan))]
+        cfg = _quick_config(_config(preset_name, plan.overrides), plan)
+        stages = [name for name, _, _ in refine_stages(cfg)]
         for algo in _algos(plan, preset_name):
             for scenario in plan.scenarios:
                 for seed in plan.seeds_for(preset_name):
-                    for name in stages:
+                    run = _run_dir(out, scenario, algo, preset_name, seed)
+                    tries = [(f"{name} (retry {k})" if k else name, where) for name in stages
+                             for k, where in stage_tries(run, name, cfg.refine.stage_retries)]
+                    for name, where in tries:
                         try:
-                            exam = json.loads((stage_dir(_run_dir(out, scenario, algo, preset_name, seed), name)
-                                               / EXAM_NAME).read_text())
+                            exam = json.loads((where / EXAM_NAME).read_text())
                             kept = next(c for c in exam["candidates"] if c["episode"] == exam["policy_episode"])
                             base = exam["baseline"] or {}
                         except (OSError, ValueError, KeyError, StopIteration):

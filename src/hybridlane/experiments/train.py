@@ -88,6 +88,15 @@ DEMONSTRATORS = {"mobil-idm": MobilIdmController, "scripted-pass": ScriptedPassC
 # ---------------------------------------------------------------------------
 # Training
 # ---------------------------------------------------------------------------
+def draw_seed(seed: int, fixed: int = -1, stream: int = 0) -> int:
+    """The seed of a run's own draws: ``train.draw_seed`` (``fixed``) when set, else the run's seed; with
+    ``train.draw_stream`` k > 0 a seed derived from that one and k (numpy's SeedSequence), below 2**31."""
+    base = seed if fixed < 0 else fixed
+    if stream == 0:
+        return base
+    return int(np.random.SeedSequence([base, stream]).generate_state(1)[0] >> 1)
+
+
 def episode_budget(cfg: Config, scenario: int) -> int:
     """The paper's training episodes for a scenario (Sec. 4.2.1: 2,000; 3,000 for scenario 4); a scenario
     trained from another one's policy (``curriculum_source``) has ``curriculum.episodes`` after it."""
@@ -312,8 +321,8 @@ def train(config: Config, scenario: int, algo: str, seed: int, out_dir: str | Pa
 
     agent = build_agent(cfg)
     tc = cfg.train
-    # train.draw_seed: the training's own draws; the checks' and the exam's starts stay the run's seed's
-    draw = seed if tc.draw_seed < 0 else tc.draw_seed
+    # train.draw_seed, draw_stream: the training's own draws; the checks' and the exam's starts stay the run's seed's
+    draw = draw_seed(seed, tc.draw_seed, tc.draw_stream)
     state = agent.init(jax.random.key(draw))
     start_digest = None  # train.init_policy: which policy the run started from (run.json; run_finished checks it)
     if tc.init_policy and not resume:
