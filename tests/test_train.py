@@ -1378,6 +1378,16 @@ def test_curriculum_trains_scenario_3_from_a_scenario_1_policy(tiny, tmp_path, c
     assert refined == tmp_path / "s3r" / "refine-comfort" and scalars(tmp_path / "s3r") == scalars(out)
     assert load_config(tmp_path / "s3r" / "config.toml").train.init_policy == str(first)
     assert scalars(first) == scalars(alone) and not (first / "refine-comfort").exists()
+    # A run interrupted after its source, before its own first checkpoint, resumes by training itself.
+    import shutil
+
+    shutil.copytree(source, curriculum_dir(tmp_path / "s3i", 1))
+    assert train_and_refine(cfg, 3, "mpdqn", 5, tmp_path / "s3i", resume=True, progress=False,
+                            source_episodes=8) == tmp_path / "s3i"
+    assert scalars(tmp_path / "s3i") == scalars(out)
+    with pytest.raises(UsageError, match="nothing to resume"):  # before any source trains
+        train_and_refine(cfg, 3, "mpdqn", 5, tmp_path / "s3n", resume=True, progress=False, source_episodes=8)
+    assert not (tmp_path / "s3n").exists()
     # A finished chain is left as it is on resume; an existing run without resume is an error.
     assert train_and_refine(cfg, 3, "mpdqn", 5, out, resume=True, progress=False, source_episodes=8) == out
     with pytest.raises(UsageError, match="already holds a run"):

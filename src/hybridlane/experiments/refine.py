@@ -217,6 +217,10 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     total = episode_budget(config, scenario) if episodes is None else int(episodes)
     run_dir = Path(out_dir)
     source = curriculum_source(config, scenario)
+    # resumed before the run's own first checkpoint: it goes on only from a source of its own that started
+    own_start = resume and not (run_dir / CHECKPOINT_NAME).exists()
+    if own_start and not (source and (curriculum_dir(run_dir, source) / CHECKPOINT_NAME).exists()):
+        raise UsageError(f"{run_dir}: nothing to resume (no {CHECKPOINT_NAME})")
     if source:
         if not resume:
             refuse_a_held_run(run_dir)  # before the source trains, not after
@@ -236,7 +240,10 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
                                      resume=(source_run / CHECKPOINT_NAME).exists(), progress=progress)
             start = Path(source_run)
         config = curriculum_config(config, start)
-    if not (resume and run_finished(config, run_dir, total)):
+    if own_start:  # interrupted in or after its source (curriculum_dir): the run itself starts over
+        discard_unstarted(run_dir)
+        train(config, scenario, algo, seed, run_dir, episodes=episodes, progress=progress)
+    elif not (resume and run_finished(config, run_dir, total)):
         train(config, scenario, algo, seed, run_dir, episodes=episodes, resume=resume, progress=progress)
     else:  # reused (no learning difference): its config.toml names the stages now chained to it (final_policy)
         _record_config(run_dir, config)
