@@ -85,13 +85,14 @@ def test_the_scenario_2_chain():
 def test_the_scenario_3_chain():
     """recipes/s3-chain.toml: recipes/stages.toml with scenario 3's R3 x 4, 1,500-episode hinge stages and a
     fourth at 0.08 1/s, MOBIL+IDM's demonstrations in every hinge stage, the -10,000 terminal penalty, R3 at
-    twice the preset's weight and the hinge at 800 in the stages at 0.08, and the last exam scoring ensembles
-    (docs/research-log.md, sessions 32-34)."""
+    twice the preset's weight and the hinge at 800 in the stages at 0.08, the last exam scoring ensembles, and
+    one more try of a stage that keeps its start (docs/research-log.md, sessions 32-35)."""
     cfg = load_config(RECIPES / "s3-chain.toml")
     chain, stages_toml = to_flat_dict(cfg), to_flat_dict(load_config(RECIPES / "stages.toml"))
     changed = {k for k in chain if chain[k] != stages_toml[k]}
     assert changed == {"refine.inverse_ttc_episodes", "refine.inverse_ttc_last_repeats", "refine.car_following_scale",
-                       "refine.last_exam_ensemble", "refine.stage_set"}
+                       "refine.last_exam_ensemble", "refine.stage_set", "refine.stage_retries"}
+    assert cfg.refine.stage_retries == 1  # a stage that keeps its start tries once more (session 35)
     stages = refine_stages(cfg)
     assert [(name, n) for name, _, n in stages] == [
         ("comfort", 1000), ("inverse-ttc-1", 1500), ("inverse-ttc-2", 1500), ("inverse-ttc-3", 1500),
