@@ -244,3 +244,31 @@ def test_the_stages_note_names_what_each_exam_kept():
     assert _kept_name({"episode": -1, "average_of": [252, 276]}) == "the mean of the checks from episode 252"
     assert (_kept_name({"episode": -1003, "members": [976, 0, -1]})
             == "the ensemble of episode 976, the start, the checks' mean")
+
+
+def test_the_stages_note_lists_a_stages_retries(tmp_path):
+    """refine.stage_retries: the stages note has a row for each try of a stage, after the try that kept its start."""
+    import json
+
+    from hybridlane.experiments.refine import refine_stages, stage_dir
+    from hybridlane.experiments.reproduce import Plan, _config, _run_dir, _stages_note
+
+    plan = Plan(scenarios=(1,), presets=("default",), overrides=("refine.comfort_episodes=4", "refine.stage_retries=1"))
+    cfg = _config("default", plan.overrides)
+    first = refine_stages(cfg)[0][0]
+    run = _run_dir(tmp_path, 1, cfg.agent.algo, "default", 0)
+
+    def exam(where, kept):
+        where.mkdir(parents=True)
+        rows = [{"episode": e, "exam_successes": n, "exam_comfort": c, "exam_max_inverse_ttc": i}
+                for e, n, c, i in [(0, 398, 0.4, 0.2), (8, 399, 0.3, 0.09)]]
+        (where / "exam.json").write_text(json.dumps({
+            "exam_episodes": 400, "policy_episode": kept, "candidates": rows,
+            "baseline": {"comfort": 0.33, "max_inverse_ttc": 0.1}}))
+
+    exam(stage_dir(run, first), 0)
+    exam(stage_dir(run, f"{first}-retry-1"), 8)
+    rows = [line for line in _stages_note(tmp_path, plan)[0].splitlines() if line.startswith("| s1")]
+    assert len(rows) == 2
+    assert f"| {first} | the start | 398/400 | 0.400 (0.330) | 0.200 (0.100) |" in rows[0]
+    assert f"| {first} (retry 1) | episode 8 | 399/400 | 0.300 (0.330) | 0.090 (0.100) |" in rows[1]
