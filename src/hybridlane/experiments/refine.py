@@ -176,7 +176,8 @@ def curriculum_config(cfg: Config, start_policy: str | Path) -> Config:
 
 
 def final_run_dir(cfg: Config, run_dir: str | Path) -> Path:
-    """The directory of the run's final policy: its last refine stage's, else its own."""
+    """The directory of the run's final policy: its last refine stage's (that stage's last try, ``stage_tries``),
+    else its own."""
     stages = refine_stages(cfg)
     if not stages:
         return Path(run_dir)
@@ -205,7 +206,8 @@ def train_and_refine(config: Config, scenario: int, algo: str, seed: int, out_di
     ``train.init_policy`` in ``config`` is the start instead.
     ``episodes`` is the scenario's own training, not the source's.
     With ``resume`` a finished run or stage is kept as it is, an interrupted one resumes; a stage or
-    source interrupted before its first checkpoint starts over (``discard_unstarted``)."""
+    source interrupted before its first checkpoint starts over (``discard_unstarted``), and so does the run
+    itself when its own source (``curriculum_dir``) has started; with nothing to resume it is a UsageError."""
     import dataclasses
 
     from hybridlane.agents.checkpoint import CHECKPOINT_NAME
@@ -272,8 +274,9 @@ def _record_config(run_dir: Path, config: Config) -> None:
 
 
 def _stage_chain(config: Config, run_dir: Path):
-    """(directory, config, episodes) of each refine stage of the run in ``run_dir``, its config starting
-    from the stage before's policy; with ``refine.exam_tolerance_over = chain`` the stages after the first
+    """(directory, config, episodes) of each refine stage of the run in ``run_dir``, and of each of its tries
+    (``stage_tries``: the same start, ``train.draw_stream`` the try's number), its config starting from the
+    last try of the stage before; with ``refine.exam_tolerance_over = chain`` the stages after the first
     get their exam floor from the first stage's exam, read once the caller has moved past that stage."""
     import dataclasses
 
